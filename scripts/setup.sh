@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs what viwo's build and tests need on a Debian 12 machine: the Rust toolchain
 # (rustup, if cargo is missing), Debian packages, the embedded target for the no_std
-# build, and a Python venv with the cross-check tools (cantools, evo, allantools).
+# build, and a Python venv with the cross-check tools (cantools, evo, allantools, mcap,
+# open3d).
 #
 #   scripts/setup.sh            # everything the tests need
 #   scripts/setup.sh --run-only # only what `viwod --sim` needs (Rust toolchain)
@@ -24,6 +25,9 @@ apt_pkgs=(build-essential pkg-config curl ca-certificates git libclang-dev)
 if [ "$run_only" = 0 ]; then
     # fonts-dejavu-core: text in the evaluation plots (plotters renders TTFs itself)
     apt_pkgs+=(python3 python3-venv python3-pip systemd fonts-dejavu-core)
+    # open3d's pybind module links these at import even headless (found with `ldd` on
+    # open3d/libOpen3D.so and pybind*.so; the rest it links is in every Debian base)
+    apt_pkgs+=(libgl1 libegl1 libx11-6 libxcb1 libusb-1.0-0 libudev1)
 fi
 missing=()
 for p in "${apt_pkgs[@]}"; do
@@ -58,8 +62,10 @@ fi
 # Pinned: the cross-checks compare against these versions' numbers.
 need=()
 # (spec:module — the import name differs from the package name for mcap-ros2-support)
+# open3d-cpu is Open3D without the CUDA kernels (a third of the download); the SLAM tests
+# read our PLY export with it and the SLAM benchmark runs its RGB-D odometry.
 for spec in cantools==45.1.0:cantools evo==1.38.1:evo allantools==2024.6:allantools \
-    mcap==1.6.0:mcap mcap-ros2-support==0.6.0:mcap_ros2; do
+    mcap==1.6.0:mcap mcap-ros2-support==0.6.0:mcap_ros2 open3d-cpu==0.20.0:open3d; do
     m=${spec##*:}
     "$venv/bin/python" -c "import $m" 2>/dev/null || need+=("${spec%%:*}")
 done

@@ -6,8 +6,8 @@
 //!   keyframes that are truly near each other;
 //! * the occupancy grid matches the world's floor plan (≥ 90 % of the wall cells the
 //!   camera saw are occupied, ≤ 5 % of the occupied cells are off any wall);
-//! * the dense cloud exports as PLY (and Open3D reads it, when the project's Python venv
-//!   has open3d);
+//! * the dense cloud exports as PLY and PCD, and Open3D reads the PLY back (point count,
+//!   colours, centroid; required under `VIWO_REQUIRE_CROSSCHECK=1`);
 //! * the map saved to SQLite, reloaded in localization mode, relocalizes within 2 s of
 //!   sim time of seeing a mapped place.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -303,37 +303,68 @@ fn dense_cloud_exports_as_ply() {
     map::write_pcd(&pcd, &pts).unwrap();
     let t = std::fs::read_to_string(&pcd).unwrap();
     assert_eq!(t.lines().count(), 11 + pts.len());
-    match python() {
-        Some(py) => {
-            let o = std::process::Command::new(&py)
-                .arg("-c")
-                .arg("import sys, open3d as o3d; p = o3d.io.read_point_cloud(sys.argv[1]); print(len(p.points), p.has_colors())")
-                .arg(&ply)
-                .output()
-                .unwrap();
-            let out = String::from_utf8_lossy(&o.stdout);
-            if !o.status.success()
-                && String::from_utf8_lossy(&o.stderr).contains("No module named 'open3d'")
-            {
-                eprintln!("SKIPPED the Open3D check: {} has no open3d", py.display());
-            } else {
-                assert!(
-                    o.status.success(),
-                    "open3d failed: {}",
-                    String::from_utf8_lossy(&o.stderr)
-                );
-                assert_eq!(
-                    out.trim(),
-                    format!("{} True", pts.len()),
-                    "Open3D read {out}"
-                );
-                println!("Open3D read the PLY: {}", out.trim());
-            }
-        }
-        None => eprintln!(
-            "SKIPPED the Open3D check: no project venv (run scripts/setup.sh or set VIWO_PYTHON)"
-        ),
+    open3d_reads_ply(&ply, &pts);
+}
+
+/// Open3D reads the PLY back: same point count, colours present, same centroid and
+/// mean colour (so the binary body was parsed as we meant it, not only the header).
+/// Skipped without open3d, unless `VIWO_REQUIRE_CROSSCHECK=1` (the test command sets
+/// it; `scripts/setup.sh` installs open3d in the project venv), where that fails.
+fn open3d_reads_ply(ply: &std::path::Path, pts: &[map::MapPoint3]) {
+    let require = std::env::var("VIWO_REQUIRE_CROSSCHECK").is_ok_and(|v| v == "1");
+    let skip = |why: String| {
+        assert!(
+            !require,
+            "VIWO_REQUIRE_CROSSCHECK=1 but the Open3D check cannot run: {why} \
+             (scripts/setup.sh installs open3d-cpu in target/pyenv)"
+        );
+        eprintln!("SKIPPED the Open3D check: {why}");
+    };
+    let Some(py) = python() else {
+        return skip("no project venv (run scripts/setup.sh or set VIWO_PYTHON)".into());
+    };
+    let o = std::process::Command::new(&py)
+        .arg("-c")
+        .arg(
+            "import sys, numpy as np, open3d as o3d\n\
+             p = o3d.io.read_point_cloud(sys.argv[1])\n\
+             x = np.asarray(p.points); c = np.asarray(p.colors) * 255.0\n\
+             print(len(x), p.has_colors(), *x.mean(axis=0), *c.mean(axis=0))",
+        )
+        .arg(ply)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    if !o.status.success() && err.contains("No module named") {
+        let what = err.lines().last().unwrap_or_default();
+        return skip(format!("{}: {what}", py.display()));
     }
+    assert!(o.status.success(), "open3d failed: {err}");
+    let out = String::from_utf8_lossy(&o.stdout);
+    let f: Vec<&str> = out.split_whitespace().collect();
+    assert_eq!(f.len(), 8, "Open3D printed {out}");
+    assert_eq!(f[0], pts.len().to_string(), "point count read by Open3D");
+    assert_eq!(f[1], "True", "Open3D found no colours");
+    let n = pts.len() as f64;
+    let mut want = [0.0_f64; 6];
+    for p in pts {
+        for k in 0..3 {
+            want[k] += f64::from(p.p[k]) / n;
+            want[3 + k] += f64::from(p.rgb[k]) / n;
+        }
+    }
+    for (k, w) in want.iter().enumerate() {
+        let got: f64 = f[2 + k].parse().unwrap();
+        let tol = if k < 3 { 1e-4 } else { 1e-3 };
+        assert!(
+            (got - w).abs() <= tol,
+            "Open3D's mean of column {k} is {got}, ours {w}"
+        );
+    }
+    println!(
+        "Open3D read the PLY: {} points with colours, centroid ({}, {}, {}) m, mean colour ({}, {}, {}) — same as written",
+        f[0], f[2], f[3], f[4], f[5], f[6], f[7]
+    );
 }
 
 #[test]
