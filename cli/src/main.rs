@@ -327,7 +327,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 EvalCmd::Ape(a) => viwo_eval::cmd::run_ape(&a, &mut out)?,
                 EvalCmd::Rpe(a) => viwo_eval::cmd::run_rpe(&a, &mut out)?,
                 EvalCmd::Fusion(a) => fusion_cmd::run(&a)?,
-                EvalCmd::Slam(a) => slam_cmd::run(&a)?,
+                EvalCmd::Slam(a) => return slam_cmd::run(&a),
             }
         }
         Cmd::Map { cmd } => match cmd {

@@ -4,13 +4,17 @@
 //! the dataset's ground truth when there is one.
 
 use std::io::Write;
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Isometry3;
 use serde::Deserialize;
+use signal_hook::consts::{SIGINT, SIGTERM};
 use viwo_core::time::{Clock, MonotonicClock};
 use viwo_eval::Trajectory;
 use viwo_eval::metrics::PoseErrorResult;
@@ -213,8 +217,10 @@ fn percentile(v: &[f64], q: f64) -> f64 {
     s[((s.len() - 1) as f64 * q).round() as usize]
 }
 
-/// Runs `viwo eval slam`.
-pub fn run(args: &EvalSlamArgs) -> Result<()> {
+/// Runs `viwo eval slam`. Ctrl-C (or SIGTERM) ends the run after the current frame and
+/// still writes the outputs, the map and the summary of the frames done, then exits 130;
+/// a second Ctrl-C exits at once.
+pub fn run(args: &EvalSlamArgs) -> Result<ExitCode> {
     let dir = &args.dataset;
     if !dir.exists() {
         bail!(
@@ -326,6 +332,20 @@ pub fn run(args: &EvalSlamArgs) -> Result<()> {
         max_frames: args.max_frames,
     };
     let dataset_frames = ds.frames.len();
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [SIGINT, SIGTERM] {
+        // Order matters: the second signal finds the flag set and exits.
+        signal_hook::flag::register_conditional_shutdown(sig, 130, stop.clone())?;
+        signal_hook::flag::register(sig, stop.clone())?;
+    }
+    eprintln!(
+        "viwo: SLAM + {mode} filter over {} of the {dataset_frames} frames of {} \
+         (Ctrl-C stops and keeps what was done)",
+        dataset_frames
+            .div_ceil(opts.frame_step.max(1))
+            .min(opts.max_frames.unwrap_or(usize::MAX)),
+        dir.display()
+    );
     let t0 = clock.now_ns();
     let result = offline::run(
         &mut ds,
@@ -342,12 +362,28 @@ pub fn run(args: &EvalSlamArgs) -> Result<()> {
                 pb.set_length(total as u64);
                 pb.set_position(done as u64);
             }
+            if stop.load(Ordering::Relaxed) {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
         },
     )
     .with_context(|| format!("running the SLAM over {}", dir.display()))?;
     let wall_s = clock.secs_since(t0);
     if let Some(pb) = &bar {
         pb.finish_and_clear();
+    }
+    if result.interrupted {
+        eprintln!(
+            "viwo: interrupted after {} frames: writing the outputs{} of those",
+            result.frames.len(),
+            if args.map.is_some() {
+                " and the map"
+            } else {
+                ""
+            }
+        );
     }
     if args.map.is_some() {
         slam.save()?;
@@ -395,7 +431,11 @@ pub fn run(args: &EvalSlamArgs) -> Result<()> {
             db.links()?.len()
         )?;
     }
-    Ok(())
+    Ok(if result.interrupted {
+        ExitCode::from(130)
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 fn summary(

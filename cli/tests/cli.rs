@@ -205,6 +205,8 @@ fn eval_slam_on_a_generated_dataset_then_map_info_and_export() {
         "APE {ape} m: {slam_line}"
     );
 
+    interrupted_run_keeps_what_was_done(&ds, dir.path(), frames);
+
     let (code, info, err) = viwo(&["map", "info", &map]);
     assert_eq!(code, 0, "{info}{err}");
     println!("{info}");
@@ -247,6 +249,50 @@ fn eval_slam_on_a_generated_dataset_then_map_info_and_export() {
         yaml.contains("image: grid.png") && yaml.contains("resolution: 0.05"),
         "{yaml}"
     );
+}
+
+/// Ctrl-C during `viwo eval slam`: exit 130 after writing the estimate, the summary and
+/// the map of the frames processed until then.
+fn interrupted_run_keeps_what_was_done(ds: &str, dir: &std::path::Path, frames: usize) {
+    use std::io::BufRead;
+    let est = dir.join("cut.tum");
+    let map = dir.join("cut.db");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_viwo"))
+        .args(["eval", "slam", "--dataset", ds, "--mode", "viwo", "--quiet"])
+        .arg("--out")
+        .arg(&est)
+        .arg("--map")
+        .arg(&map)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The start line comes once the handler is installed, just before the first frame.
+    let mut err = std::io::BufReader::new(child.stderr.take().unwrap());
+    let mut line = String::new();
+    err.read_line(&mut line).unwrap();
+    assert!(line.contains("Ctrl-C stops"), "{line}");
+    let pid = libc::pid_t::try_from(child.id()).unwrap();
+    // SAFETY: kill(2) on our own child's pid, which has not been waited for yet.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGINT) }, 0);
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut err, &mut rest).unwrap();
+    let out = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(130), "{stdout}{rest}");
+    assert!(rest.contains("interrupted after"), "{rest}");
+    let done = number_after(&rest, "interrupted after") as usize;
+    let rows = numeric_rows(&std::fs::read_to_string(&est).unwrap()).len();
+    println!("interrupted: {done} of {frames} frames processed, {rows} poses written");
+    assert!(done >= 1 && done < frames, "{rest}");
+    assert!(rows >= 1 && rows <= done, "{rows} poses for {done} frames");
+    assert!(
+        stdout.contains(&format!("from {done} of the {frames} frames")),
+        "{stdout}"
+    );
+    let (code, info, err) = viwo(&["map", "info", map.to_str().unwrap()]);
+    assert_eq!(code, 0, "{info}{err}");
+    assert!(number_after(&info, "Nodes:") >= 1.0, "{info}");
 }
 
 #[test]

@@ -19,6 +19,8 @@
 //! at each frame): the SLAM's corrected `T_map_base` and the filter's output right after
 //! the frame's update, put in the map frame with the SLAM's `T_map_odom`.
 
+use std::ops::ControlFlow;
+
 use nalgebra::Isometry3;
 use viwo_fusion::{Fusion, FusionConfig, ImuInput, Mode, VisualMode, VisualPose, WheelTicks};
 
@@ -120,6 +122,9 @@ pub struct OfflineRun {
     /// Per-frame SLAM processing times (extract, track, back end summed), ms, if the SLAM
     /// has a clock.
     pub frame_ms: Vec<f64>,
+    /// The progress callback stopped the run before the last frame (everything above
+    /// covers the frames processed until then).
+    pub interrupted: bool,
 }
 
 /// One processed frame of an offline run.
@@ -216,7 +221,9 @@ pub fn fusion_config_for(base: &FusionConfig, slam: &Slam, mode: Mode) -> Fusion
 }
 
 /// Runs `slam` and the filter in closed loop over `frames` with the IMU and encoder
-/// `sensors` (module documentation). `progress(done, total)` is called after every frame.
+/// `sensors` (module documentation). `progress(done, total)` is called after every frame;
+/// returning `ControlFlow::Break` ends the run there (`OfflineRun::interrupted`), with the
+/// outputs of the frames done (a Ctrl-C keeps what was computed).
 pub fn run(
     frames: &mut dyn FrameSource,
     sensors: &SensorStreams<'_>,
@@ -224,7 +231,7 @@ pub fn run(
     fusion: &FusionConfig,
     mode: Mode,
     opts: &OfflineOptions,
-    progress: &mut dyn FnMut(usize, usize),
+    progress: &mut dyn FnMut(usize, usize) -> ControlFlow<()>,
 ) -> Result<OfflineRun, SlamError> {
     let k = frames.intrinsics();
     if k != *slam.intrinsics() {
@@ -259,6 +266,7 @@ pub fn run(
         visual_rejected: 0,
         frames: Vec::with_capacity(total),
         frame_ms: Vec::with_capacity(total),
+        interrupted: false,
     };
     let (mut rgb, mut depth) = (Vec::new(), Vec::new());
     let mut before: Option<(i64, Isometry3<f64>)> = None;
@@ -318,7 +326,10 @@ pub fn run(
             }
             before = Some((tn, p));
         }
-        progress(done + 1, total);
+        if progress(done + 1, total).is_break() {
+            out.interrupted = done + 1 < total;
+            break;
+        }
     }
     f.finish();
     let h = f.health();

@@ -45,7 +45,7 @@ fn identical_rooms_do_not_close_a_wrong_loop() {
         &FusionConfig::default(),
         Mode::Viwo,
         &opts,
-        &mut |_, _| {},
+        &mut |_, _| std::ops::ControlFlow::Continue(()),
     )
     .unwrap();
     let gt_at = |t: i64| common::base_pose(motion.as_ref(), (t - common::T0_NS) as f64 * 1e-9);

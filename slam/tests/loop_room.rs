@@ -62,7 +62,7 @@ fn mapped() -> &'static Mapped {
             &FusionConfig::default(),
             Mode::Viwo,
             &opts,
-            &mut |_, _| {},
+            &mut |_, _| std::ops::ControlFlow::Continue(()),
         )
         .unwrap();
         slam.save().unwrap();

@@ -253,7 +253,7 @@ pub fn evaluate_with(
         fusion_cfg,
         mode,
         &opts,
-        &mut |_, _| {},
+        &mut |_, _| std::ops::ControlFlow::Continue(()),
     )
     .unwrap();
     let gt = ground_truth(motion.as_ref(), dur);
