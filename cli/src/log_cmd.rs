@@ -91,6 +91,10 @@ pub struct Samples {
     pub wheel: Vec<(u64, WheelSample)>,
     /// The live filter's output (`/odom_combined`): (stamp ns, position, quaternion xyzw).
     pub odom: Vec<(u64, [f64; 3], [f64; 4])>,
+    /// The simulator's truth of the IMU samples (`/viwo/sim_truth`): `T_world_base`.
+    pub truth: Vec<(i64, nalgebra::Isometry3<f64>)>,
+    /// The camera topics.
+    pub camera: crate::replay_slam::CameraScan,
 }
 
 /// Reads the `/viwo/*` channels (every field of the bus samples) and `/odom_combined`.
@@ -111,8 +115,17 @@ pub fn read_samples(path: &Path) -> Result<Samples> {
             Ok(v) => s.odom.push(v),
             Err(_) => bad += 1,
         },
-        _ => {}
+        "/viwo/sim_truth" => match ros::decode_truth(m.data) {
+            Ok(t) if t.device == viwo_bus::DeviceKind::Imu as u8 => {
+                let pose = crate::replay_slam::truth_pose(&t);
+                s.truth.push((t.t_true_ns as i64, pose));
+            }
+            Ok(_) => {}
+            Err(_) => bad += 1,
+        },
+        topic => s.camera.note(topic, m.data),
     })?;
+    bad += s.camera.bad;
     if bad > 0 {
         eprintln!(
             "{}: {bad} messages could not be decoded and were skipped",
@@ -132,6 +145,7 @@ fn decode_odom_pose(b: &[u8]) -> Result<(u64, [f64; 3], [f64; 4]), viwo_record::
 
 /// `viwo replay FILE`: publishes the log's IMU and wheel samples on the bus at their
 /// recorded pace (× `rate`), optionally in a loop. Samples keep their recorded stamps.
+/// (Camera frames are replayed through the SLAM by `--pipeline`, not onto the bus.)
 pub fn replay(
     ns: &str,
     path: &Path,
@@ -191,19 +205,43 @@ pub fn replay(
     }
 }
 
+/// What `viwo replay --pipeline` writes and runs.
+#[derive(Debug, Clone, Default)]
+pub struct PipelineArgs {
+    /// The daemon config whose [fusion], [slam] and [tf] to use.
+    pub config: Option<PathBuf>,
+    /// The filter output (odom frame, every IMU sample), TUM.
+    pub out: Option<PathBuf>,
+    /// The SLAM's `T_map_base` per camera frame, TUM.
+    pub slam_out: Option<PathBuf>,
+    /// Save the replayed SLAM map here.
+    pub map: Option<PathBuf>,
+    /// Only the filter, even when the log has camera frames.
+    pub no_slam: bool,
+}
+
 /// `viwo replay --pipeline FILE`: runs the daemon's filter over the log as fast as
 /// possible, deterministically (same input order every time: the log's), and compares
-/// with the live run's `/odom_combined` when the log has it.
-pub fn pipeline(path: &Path, config: Option<&Path>, out: Option<&PathBuf>) -> Result<()> {
+/// with the live run's `/odom_combined` when the log has it. When the log has camera
+/// frames, then runs the SLAM ⇄ filter closed loop over them too
+/// ([`crate::replay_slam`]).
+pub fn pipeline(path: &Path, args: &PipelineArgs) -> Result<()> {
     use viwod::{Config, Mode};
-    let cfg = match config {
-        Some(p) => Config::load(p, Mode::Sim)?,
+    let s = read_samples(path)?;
+    // A log of `viwod --sim` has the simulator's truth: its wheel geometry is [sim]'s.
+    let mode = if s.truth.is_empty() {
+        Mode::Hardware
+    } else {
+        Mode::Sim
+    };
+    let cfg = match &args.config {
+        Some(p) => Config::load(p, mode)?,
         None => Config::default(),
     };
     let filter_cfg = cfg
-        .fusion_filter(Mode::Sim)
+        .fusion_filter(mode)
         .map_err(|e| anyhow::anyhow!("fusion config: {e}"))?;
-    let s = read_samples(path)?;
+    let out = args.out.as_ref();
     let mut filter = viwo_fusion::Fusion::new(&filter_cfg).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut events: Vec<(u64, u8, usize)> = s
         .imu
@@ -280,10 +318,40 @@ pub fn pipeline(path: &Path, config: Option<&Path>, out: Option<&PathBuf>) -> Re
             }
         }
         println!(
-            "vs the live run: {n} common stamps, max position difference {:.6} m, max rotation difference {:.6}°",
+            "vs the live run: {n} common stamps, max position difference {:.6} m, max rotation difference {:.6}°{}",
             max_dp,
-            max_da.to_degrees()
+            max_da.to_degrees(),
+            if s.camera.frames().is_empty() {
+                ""
+            } else {
+                " (the live filter also had the SLAM's poses; this replay of the filter alone has not)"
+            }
         );
     }
-    Ok(())
+    let frames = s.camera.frames().len();
+    if frames == 0 || args.no_slam {
+        if frames > 0 {
+            println!("slam: {frames} RGB-D frames in the log, not replayed (--no-slam)");
+        }
+        return Ok(());
+    }
+    let replay = crate::replay_slam::SlamReplay {
+        path,
+        cfg: &cfg,
+        filter: filter_cfg,
+        imu: s
+            .imu
+            .iter()
+            .map(|(_, v)| viwod::fusion_thread::imu_input(v))
+            .collect(),
+        wheel: s
+            .wheel
+            .iter()
+            .map(|(_, v)| viwod::fusion_thread::wheel_input(v))
+            .collect(),
+        truth: s.truth,
+        slam_out: args.slam_out.as_ref(),
+        map: args.map.as_ref(),
+    };
+    replay.run(&s.camera, &mut std::io::stdout().lock())
 }

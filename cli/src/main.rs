@@ -5,6 +5,7 @@ mod decode;
 mod fusion_cmd;
 mod log_cmd;
 mod map_cmd;
+mod replay_slam;
 mod sim_generate;
 mod slam_cmd;
 mod snapshot;
@@ -79,7 +80,8 @@ enum Cmd {
         #[command(subcommand)]
         cmd: LogCmd,
     },
-    /// Replay a field log into the bus, or (--pipeline) through the filter offline.
+    /// Replay a field log into the bus (IMU, wheels), or (--pipeline) offline through the
+    /// filter and, when the log has camera frames, the SLAM ⇄ filter closed loop.
     Replay {
         /// The MCAP log.
         file: PathBuf,
@@ -98,6 +100,16 @@ enum Cmd {
         /// With --pipeline: write the filter output as TUM.
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
+        /// With --pipeline, a log with camera frames: write the replayed SLAM's
+        /// `T_map_base` per frame as TUM.
+        #[arg(long, value_name = "FILE", requires = "pipeline")]
+        slam_out: Option<PathBuf>,
+        /// With --pipeline: save the replayed SLAM's map (SQLite) here.
+        #[arg(long, value_name = "MAP.db", requires = "pipeline")]
+        map: Option<PathBuf>,
+        /// With --pipeline: only the filter, not the SLAM, even if the log has frames.
+        #[arg(long, requires = "pipeline")]
+        no_slam: bool,
     },
     /// Save the next camera frame: color PNG, colormapped depth, 16-bit depth (mm).
     Snapshot {
@@ -294,9 +306,19 @@ fn run(cli: Cli) -> Result<ExitCode> {
             pipeline,
             config,
             out,
+            slam_out,
+            map,
+            no_slam,
         } => {
             if pipeline {
-                log_cmd::pipeline(&file, config.as_deref(), out.as_ref())?
+                let args = log_cmd::PipelineArgs {
+                    config,
+                    out,
+                    slam_out,
+                    map,
+                    no_slam,
+                };
+                log_cmd::pipeline(&file, &args)?
             } else {
                 log_cmd::replay(&ns, &file, rate, looping, stop_flag()?)?
             }

@@ -352,3 +352,134 @@ fn a_full_disk_stops_logging_but_not_fusion_and_the_file_stays_valid() {
         }
     }
 }
+
+fn number_after(text: &str, key: &str) -> f64 {
+    let line = text
+        .lines()
+        .find(|l| l.contains(key))
+        .unwrap_or_else(|| panic!("no `{key}` in:\n{text}"));
+    let rest = &line[line.find(key).unwrap() + key.len()..];
+    rest.split_whitespace()
+        .next()
+        .and_then(|v| {
+            v.trim_matches(|c: char| !(c.is_ascii_digit() || c == '.'))
+                .parse()
+                .ok()
+        })
+        .unwrap_or_else(|| panic!("no number after `{key}` in {line:?}"))
+}
+
+/// A bad run replayed at the desk: a `viwod --sim` recording (s-path, camera frames at
+/// 1 in 2) through `viwo replay --pipeline` — the filter alone, deterministic, then the
+/// SLAM ⇄ filter closed loop over the logged RGB-D frames, scored against the logged
+/// simulator truth — and `viwo replay` back onto the bus at 4× speed.
+#[test]
+fn a_recording_replays_through_the_filter_and_the_slam_and_onto_the_bus() {
+    let dir = tempfile::tempdir().unwrap();
+    let logs = dir.path().join("logs");
+    let cfg = write_config(
+        dir.path(),
+        "[log]\ncamera_decimation = 2\n[sim]\ntrajectory = \"s-path\"\n",
+    );
+    let ns = namespace("replay");
+    let mut d = Daemon::spawn(
+        &[
+            "--sim",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--log-dir",
+            logs.to_str().unwrap(),
+            "--duration",
+            "15",
+        ],
+        &ns,
+    );
+    let (st, _) = d.wait_exit(Duration::from_secs(40)).unwrap();
+    assert!(st.success(), "{:#?}", d.lines());
+    let files = log_files(&logs);
+    assert_eq!(files.len(), 1, "{files:?}");
+    let log = files[0].to_str().unwrap();
+    let (tum, map) = (dir.path().join("slam.tum"), dir.path().join("map.db"));
+
+    let (ok, out) = viwo_out(&[
+        "replay",
+        "--pipeline",
+        log,
+        "--config",
+        cfg.to_str().unwrap(),
+        "--slam-out",
+        tum.to_str().unwrap(),
+        "--map",
+        map.to_str().unwrap(),
+    ]);
+    println!("{out}");
+    assert!(ok, "{out}");
+    let digest = |o: &str| {
+        o.lines()
+            .find_map(|l| l.split("digest ").nth(1).map(str::to_owned))
+            .unwrap_or_else(|| panic!("no digest in {o}"))
+    };
+    let imu = number_after(&out, "pipeline:") as u64;
+    assert!(imu > 2500, "{imu} IMU samples in 15 s");
+    // The SLAM tracked the logged frames and its poses match the simulator's truth.
+    let frames = number_after(&out, "slam (viwo):");
+    let tracked = number_after(&out, "tracked");
+    // 15 s at 15 fps is 225; the debug-build renderer drops frames on a loaded machine
+    assert!(frames >= 50.0, "{frames} RGB-D frames from 15 s at 15 fps");
+    assert!(tracked >= 0.9 * frames, "tracked {tracked} of {frames}");
+    let ape = number_after(&out, "truth: slam  rmse");
+    assert!(ape > 0.0 && ape < 0.05, "APE {ape} m: {out}");
+    let fused = number_after(&out, "truth: fused rmse");
+    assert!(fused > 0.0 && fused < 0.05, "fused APE {fused} m: {out}");
+    let rows = std::fs::read_to_string(&tum)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .count();
+    assert_eq!(rows as f64, frames, "one T_map_base per frame");
+    let (ok, info) = viwo_out(&["map", "info", map.to_str().unwrap()]);
+    assert!(ok && number_after(&info, "Nodes:") >= 3.0, "{info}");
+
+    // Deterministic: the filter alone gives the same outputs again.
+    let (ok, again) = viwo_out(&[
+        "replay",
+        "--pipeline",
+        log,
+        "--config",
+        cfg.to_str().unwrap(),
+        "--no-slam",
+    ]);
+    assert!(ok, "{again}");
+    assert_eq!(digest(&again), digest(&out));
+    assert!(again.contains("not replayed (--no-slam)"), "{again}");
+
+    // Onto the bus at 4× speed: every logged IMU sample arrives, stamps as recorded.
+    let bus = Bus::open(&format!("hil-replay-{}", std::process::id()), &ns).unwrap();
+    let sub = bus.subscriber::<ImuSample>().unwrap();
+    let mut child = Command::new(bin("viwo"))
+        .args(["--namespace", &ns, "replay", log, "--rate", "4"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (mut n, mut last) = (0u64, 0u64);
+    let mut ordered = true;
+    let drain = |n: &mut u64, last: &mut u64, ordered: &mut bool| {
+        while let Some(s) = sub.recv().unwrap() {
+            *ordered &= s.t_host_ns > *last;
+            *last = s.t_host_ns;
+            *n += 1;
+        }
+    };
+    while child.try_wait().unwrap().is_none() {
+        sub.wait(Duration::from_millis(50)).unwrap();
+        drain(&mut n, &mut last, &mut ordered);
+    }
+    drain(&mut n, &mut last, &mut ordered);
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    println!("bus replay: {n} IMU samples received; {err}");
+    assert_eq!(n, imu, "{err}");
+    assert!(ordered, "stamps in recorded order");
+}

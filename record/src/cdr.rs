@@ -235,6 +235,22 @@ impl<'a> CdrReader<'a> {
             len: self.buf.len(),
         })
     }
+    /// `uint8[]` (a length, then the bytes), borrowed.
+    pub fn bytes_seq(&mut self) -> Result<&'a [u8], CdrError> {
+        let n = self.u32()? as usize;
+        self.take(n, 1)
+    }
+    /// `float64[]` of any length.
+    pub fn f64_seq(&mut self) -> Result<Vec<f64>, CdrError> {
+        let n = self.u32()? as usize;
+        if n > self.buf.len() / 8 {
+            return Err(CdrError {
+                at: self.pos,
+                len: self.buf.len(),
+            });
+        }
+        (0..n).map(|_| self.f64()).collect()
+    }
     /// `builtin_interfaces/Time` as ns.
     pub fn time(&mut self) -> Result<u64, CdrError> {
         let s = self.i32()?;

@@ -14,4 +14,4 @@ pub mod recorder;
 pub mod ros;
 
 pub use log::{LogConfig, LogError, LogWriter};
-pub use reader::{LogFile, LogInfo, recover};
+pub use reader::{LogFile, LogInfo, Messages, StreamedMessage, recover};

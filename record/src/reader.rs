@@ -125,6 +125,21 @@ impl LogFile {
         matches!(mcap::Summary::read(&self.data), Ok(Some(_)))
     }
 
+    /// The messages in file order, read lazily (one chunk decompressed at a time), up to
+    /// the last intact record of a file that was cut short ([`Messages::clean_end`]).
+    pub fn messages(&self) -> Result<Messages<'_>, ReadError> {
+        let stream = mcap::MessageStream::new_with_options(
+            &self.data,
+            enumset::enum_set!(Options::IgnoreEndMagic),
+        )
+        .map_err(|e| self.format_err(e))?;
+        Ok(Messages {
+            stream,
+            clean_end: true,
+            done: false,
+        })
+    }
+
     /// Calls `f` for every message in file order, reading up to the last intact record
     /// of a file that was cut short. Returns how many messages were read and whether
     /// the end was clean.
@@ -132,35 +147,13 @@ impl LogFile {
         &self,
         mut f: impl FnMut(&LoggedMessage<'_>),
     ) -> Result<(u64, bool), ReadError> {
-        let stream = mcap::MessageStream::new_with_options(
-            &self.data,
-            enumset::enum_set!(Options::IgnoreEndMagic),
-        )
-        .map_err(|e| self.format_err(e))?;
+        let mut msgs = self.messages()?;
         let mut n = 0;
-        for m in stream {
-            match m {
-                Ok(m) => {
-                    let schema = m
-                        .channel
-                        .schema
-                        .as_ref()
-                        .map(|s| s.name.as_str())
-                        .unwrap_or("");
-                    f(&LoggedMessage {
-                        topic: &m.channel.topic,
-                        schema,
-                        log_time_ns: m.log_time,
-                        publish_time_ns: m.publish_time,
-                        data: &m.data,
-                    });
-                    n += 1;
-                }
-                // A truncated file ends in a damaged record: everything before it counts.
-                Err(_) => return Ok((n, false)),
-            }
+        for m in msgs.by_ref() {
+            f(&m.as_logged());
+            n += 1;
         }
-        Ok((n, true))
+        Ok((n, msgs.clean_end()))
     }
 
     /// Topics, counts, times.
@@ -185,6 +178,88 @@ impl LogFile {
             t.bytes += m.data.len() as u64;
         })?;
         Ok(info)
+    }
+}
+
+/// The messages of a [`LogFile`] in file order ([`LogFile::messages`]).
+pub struct Messages<'a> {
+    stream: mcap::MessageStream<'a>,
+    clean_end: bool,
+    done: bool,
+}
+
+impl std::fmt::Debug for Messages<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Messages")
+            .field("clean_end", &self.clean_end)
+            .field("done", &self.done)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Messages<'_> {
+    /// False once the iteration stopped at a damaged record (a file cut short: everything
+    /// before it was read).
+    pub fn clean_end(&self) -> bool {
+        self.clean_end
+    }
+}
+
+impl<'a> Iterator for Messages<'a> {
+    type Item = StreamedMessage<'a>;
+
+    fn next(&mut self) -> Option<StreamedMessage<'a>> {
+        if self.done {
+            return None;
+        }
+        match self.stream.next() {
+            Some(Ok(m)) => Some(StreamedMessage(m)),
+            // A truncated file ends in a damaged record: everything before it counts.
+            Some(Err(_)) => {
+                self.clean_end = false;
+                self.done = true;
+                None
+            }
+            None => {
+                self.done = true;
+                None
+            }
+        }
+    }
+}
+
+/// One message from [`Messages`] (owns its data when its chunk was compressed).
+#[derive(Debug, Clone)]
+pub struct StreamedMessage<'a>(mcap::Message<'a>);
+
+impl StreamedMessage<'_> {
+    /// MCAP topic.
+    pub fn topic(&self) -> &str {
+        &self.0.channel.topic
+    }
+    /// Log time, ns.
+    pub fn log_time_ns(&self) -> u64 {
+        self.0.log_time
+    }
+    /// The serialized (CDR) message.
+    pub fn data(&self) -> &[u8] {
+        &self.0.data
+    }
+    /// As a [`LoggedMessage`].
+    pub fn as_logged(&self) -> LoggedMessage<'_> {
+        let m = &self.0;
+        LoggedMessage {
+            topic: &m.channel.topic,
+            schema: m
+                .channel
+                .schema
+                .as_ref()
+                .map(|s| s.name.as_str())
+                .unwrap_or(""),
+            log_time_ns: m.log_time,
+            publish_time_ns: m.publish_time,
+            data: &m.data,
+        }
     }
 }
 

@@ -302,6 +302,25 @@ pub fn encode_truth(t: &SimTruth, w: &mut CdrWriter) {
     w.u32(t.device_time_raw).u8(t.device);
 }
 
+/// Back from `viwo_msgs/SimTruth`.
+pub fn decode_truth(b: &[u8]) -> Result<SimTruth, CdrError> {
+    let mut r = CdrReader::new(b)?;
+    Ok(SimTruth {
+        t_true_ns: r.u64()?,
+        position_m: r.f64s()?,
+        yaw_rad: r.f64()?,
+        v_m_s: r.f64()?,
+        omega_rad_s: r.f64()?,
+        gyro_bias_rad_s: r.f64s()?,
+        accel_bias_m_s2: r.f64s()?,
+        effective_track_m: r.f64()?,
+        ticks: [r.i64()?, r.i64()?],
+        device_time_raw: r.u32()?,
+        device: r.u8()?,
+        reserved: [0; 3],
+    })
+}
+
 /// `tf2_msgs/TFMessage` with one transform.
 pub fn encode_tf(m: &TransformMsg, w: &mut CdrWriter) {
     w.seq_len(1);
@@ -336,8 +355,9 @@ pub fn encode_color(f: &RgbdFrame, w: &mut CdrWriter) {
     w.bytes_seq(f.rgb());
 }
 
-/// `sensor_msgs/Image` of the depth image (`16UC1`, units of `depth_scale_m`, aligned to
-/// color so its frame is the color optical frame).
+/// `sensor_msgs/Image` of the depth image (`16UC1` in millimetres, as REP 118 has it,
+/// whatever the camera's `depth_scale_m`: a D435 set to 0.1 mm units is rounded to mm;
+/// aligned to color so its frame is the color optical frame). 0 = no data stays 0.
 pub fn encode_depth(f: &RgbdFrame, w: &mut CdrWriter) {
     w.header(
         f.t_host_ns,
@@ -349,11 +369,115 @@ pub fn encode_depth(f: &RgbdFrame, w: &mut CdrWriter) {
         .u8(0)
         .u32(f.width * 2);
     let d = f.depth();
+    // f32 → f64 carries the f32's rounding (0.0001 → 0.099999997 mm): keep 7 digits
+    let to_mm = (f64::from(f.depth_scale_m) / DEPTH_UNIT_M * 1e7).round() / 1e7;
+    let exact = !(to_mm.is_finite() && to_mm > 0.0) || (to_mm - 1.0).abs() < 1e-6;
     let mut bytes = Vec::with_capacity(d.len() * 2);
-    for v in d {
-        bytes.extend_from_slice(&v.to_le_bytes());
+    for &v in d {
+        let mm = if exact {
+            v
+        } else {
+            (f64::from(v) * to_mm).round().min(f64::from(u16::MAX)) as u16
+        };
+        bytes.extend_from_slice(&mm.to_le_bytes());
     }
     w.bytes_seq(&bytes);
+}
+
+/// The depth unit of the logged `16UC1` images, m (millimetres).
+pub const DEPTH_UNIT_M: f64 = 0.001;
+
+/// A `sensor_msgs/Image` read back (the data borrowed from the message).
+#[derive(Debug, Clone, Copy)]
+pub struct ImageView<'a> {
+    /// Header stamp (host time of the frame), ns.
+    pub t_ns: u64,
+    /// Header frame.
+    pub frame_id: &'a str,
+    /// Width, px.
+    pub width: u32,
+    /// Height, px.
+    pub height: u32,
+    /// `rgb8`, `16UC1`, ...
+    pub encoding: &'a str,
+    /// Bytes per row.
+    pub step: u32,
+    /// The pixels.
+    pub data: &'a [u8],
+}
+
+/// Back from `sensor_msgs/Image`; the data must hold `step × height` bytes.
+pub fn decode_image(b: &[u8]) -> Result<ImageView<'_>, CdrError> {
+    let mut r = CdrReader::new(b)?;
+    let t_ns = r.time()?;
+    let frame_id = r.string()?;
+    let height = r.u32()?;
+    let width = r.u32()?;
+    let encoding = r.string()?;
+    let _big_endian = r.u8()?;
+    let step = r.u32()?;
+    let data = r.bytes_seq()?;
+    if (data.len() as u64) < u64::from(step) * u64::from(height) {
+        return Err(CdrError {
+            at: b.len(),
+            len: b.len(),
+        });
+    }
+    Ok(ImageView {
+        t_ns,
+        frame_id,
+        width,
+        height,
+        encoding,
+        step,
+        data,
+    })
+}
+
+/// The pinhole camera of a `sensor_msgs/CameraInfo` read back.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraInfoMsg {
+    /// Header stamp, ns.
+    pub t_ns: u64,
+    /// Optical frame.
+    pub frame_id: String,
+    /// Width, px.
+    pub width: u32,
+    /// Height, px.
+    pub height: u32,
+    /// Focal lengths and principal point from K, px.
+    pub fx: f64,
+    /// See `fx`.
+    pub fy: f64,
+    /// See `fx`.
+    pub cx: f64,
+    /// See `fx`.
+    pub cy: f64,
+    /// Distortion coefficients (plumb_bob: k1 k2 p1 p2 k3).
+    pub distortion: Vec<f64>,
+}
+
+/// Back from `sensor_msgs/CameraInfo` (up to K; R, P and the ROI are not needed).
+pub fn decode_camera_info(b: &[u8]) -> Result<CameraInfoMsg, CdrError> {
+    let mut r = CdrReader::new(b)?;
+    let t_ns = r.time()?;
+    let frame_id = r.string()?.to_string();
+    let height = r.u32()?;
+    let width = r.u32()?;
+    let _model = r.string()?;
+    let distortion = r.f64_seq()?;
+    let k: [f64; 9] = r.f64s()?;
+    Ok(CameraInfoMsg {
+        t_ns,
+        frame_id,
+        width,
+        height,
+        fx: k[0],
+        fy: k[4],
+        cx: k[2],
+        cy: k[5],
+        distortion,
+    })
 }
 
 /// `sensor_msgs/CameraInfo`.
@@ -446,6 +570,98 @@ mod tests {
         w.reset();
         encode_viwo_wheel(&wh, &mut w);
         assert_eq!(decode_viwo_wheel(w.bytes()).unwrap(), wh);
+    }
+
+    /// A zeroed frame on the heap (megabytes: never on the stack).
+    fn zeroed_frame() -> Box<RgbdFrame> {
+        let layout = std::alloc::Layout::new::<RgbdFrame>();
+        // SAFETY: RgbdFrame is plain integers and arrays of them (all-zero is valid) and
+        // has a non-zero size; the pointer comes from the global allocator with its layout.
+        unsafe {
+            let p = std::alloc::alloc_zeroed(layout).cast::<RgbdFrame>();
+            if p.is_null() {
+                std::alloc::handle_alloc_error(layout);
+            }
+            Box::from_raw(p)
+        }
+    }
+
+    #[test]
+    fn images_camera_info_and_truth_read_back() {
+        let mut f = zeroed_frame();
+        f.t_host_ns = 5_000_000_123;
+        let (rgb, depth) = f.images_mut(4, 2);
+        for (i, v) in rgb.iter_mut().enumerate() {
+            *v = i as u8;
+        }
+        depth.copy_from_slice(&[0, 1, 2, 15, 10_000, 65_535, 7, 8]);
+        // 0.1 mm units: logged in mm, rounded, 0 kept as "no data"
+        f.depth_scale_m = 0.0001;
+        let mut w = CdrWriter::new();
+        encode_color(&f, &mut w);
+        let c = decode_image(w.bytes()).unwrap();
+        assert_eq!(
+            (c.t_ns, c.width, c.height, c.step),
+            (5_000_000_123, 4, 2, 12)
+        );
+        assert_eq!(
+            (c.encoding, c.frame_id),
+            ("rgb8", "camera_color_optical_frame")
+        );
+        assert_eq!(c.data, f.rgb());
+        let mut w = CdrWriter::new();
+        encode_depth(&f, &mut w);
+        let d = decode_image(w.bytes()).unwrap();
+        assert_eq!((d.encoding, d.step), ("16UC1", 8));
+        let mm: Vec<u16> = d
+            .data
+            .chunks_exact(2)
+            .map(|b| u16::from_le_bytes([b[0], b[1]]))
+            .collect();
+        assert_eq!(mm, [0, 0, 0, 2, 1000, 6554, 1, 1]);
+        // mm units: the values as they are
+        f.depth_scale_m = 0.001;
+        let mut w = CdrWriter::new();
+        encode_depth(&f, &mut w);
+        let d = decode_image(w.bytes()).unwrap();
+        let raw: Vec<u8> = f.depth().iter().flat_map(|v| v.to_le_bytes()).collect();
+        assert_eq!(d.data, &raw[..]);
+        // cut short: an error, not a panic
+        assert!(decode_image(&w.bytes()[..w.bytes().len() - 3]).is_err());
+
+        let ci = CameraInfo {
+            t_host_ns: 42,
+            width: 640,
+            height: 480,
+            fx: 615.0,
+            fy: 616.5,
+            cx: 319.5,
+            cy: 239.25,
+            distortion: [0.1, -0.2, 0.0, 0.0, 0.05],
+            frame_id: viwo_bus::FixedName::new("camera_color_optical_frame"),
+            ..Default::default()
+        };
+        let mut w = CdrWriter::new();
+        encode_camera_info(&ci, &mut w);
+        let back = decode_camera_info(w.bytes()).unwrap();
+        assert_eq!(
+            (back.width, back.height, back.fx, back.fy, back.cx, back.cy),
+            (640, 480, 615.0, 616.5, 319.5, 239.25)
+        );
+        assert_eq!(back.distortion, ci.distortion);
+        assert_eq!(back.frame_id, "camera_color_optical_frame");
+
+        let t = SimTruth {
+            t_true_ns: 7,
+            position_m: [1.0, -2.0, 0.5],
+            yaw_rad: 3.5,
+            ticks: [-3, 1 << 35],
+            device: 1,
+            ..Default::default()
+        };
+        let mut w = CdrWriter::new();
+        encode_truth(&t, &mut w);
+        assert_eq!(decode_truth(w.bytes()).unwrap(), t);
     }
 
     #[test]

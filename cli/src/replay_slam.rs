@@ -1,0 +1,345 @@
+//! `viwo replay --pipeline` over a log with camera frames: the logged color and depth
+//! images, IMU and wheel samples through the daemon's SLAM ⇄ filter closed loop
+//! ([`viwo_slam::offline::run`], the code of `viwo eval slam`), as fast as the CPU
+//! allows. A bad run from the robot is replayed at the desk with the SLAM in the loop;
+//! a `viwod --sim` log also has the simulator's truth, and the APE against it is printed.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context, Result, bail};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use viwo_core::time::{Clock, MonotonicClock};
+use viwo_fusion::{ImuInput, Mode, WheelTicks};
+use viwo_record::ros::{self, CameraInfoMsg};
+use viwo_record::{LogFile, Messages};
+use viwo_slam::offline::{self, FrameSource, OfflineOptions, SensorStreams};
+use viwo_slam::{Intrinsics, Slam, SlamError, SlamMode};
+
+/// The logged image topics.
+pub const COLOR_TOPIC: &str = "/camera/color/image_raw";
+/// See [`COLOR_TOPIC`].
+pub const DEPTH_TOPIC: &str = "/camera/depth/image_raw";
+/// See [`COLOR_TOPIC`].
+pub const CAMERA_INFO_TOPIC: &str = "/camera/color/camera_info";
+
+/// What the first pass over the log found for the SLAM.
+#[derive(Debug, Default)]
+pub struct CameraScan {
+    /// The first camera_info.
+    pub info: Option<CameraInfoMsg>,
+    /// Stamps of the color images, log order.
+    pub color: Vec<u64>,
+    /// Stamps of the depth images, log order.
+    pub depth: Vec<u64>,
+    /// Image messages that could not be decoded.
+    pub bad: u64,
+}
+
+impl CameraScan {
+    /// Notes one message of the first pass.
+    pub fn note(&mut self, topic: &str, data: &[u8]) {
+        match topic {
+            COLOR_TOPIC | DEPTH_TOPIC => match ros::decode_image(data) {
+                Ok(im) if topic == COLOR_TOPIC => self.color.push(im.t_ns),
+                Ok(im) => self.depth.push(im.t_ns),
+                Err(_) => self.bad += 1,
+            },
+            CAMERA_INFO_TOPIC if self.info.is_none() => match ros::decode_camera_info(data) {
+                Ok(c) => self.info = Some(c),
+                Err(_) => self.bad += 1,
+            },
+            _ => {}
+        }
+    }
+
+    /// Stamps with both a color and a depth image (an RGB-D frame), in order.
+    pub fn frames(&self) -> Vec<u64> {
+        let depth: std::collections::HashSet<u64> = self.depth.iter().copied().collect();
+        let mut f: Vec<u64> = self
+            .color
+            .iter()
+            .copied()
+            .filter(|t| depth.contains(t))
+            .collect();
+        f.sort_unstable();
+        f.dedup();
+        f
+    }
+}
+
+/// The RGB-D frames of a log, read in order in one pass (the log is not held decoded:
+/// an hour at 30 fps is 160 GB of pixels).
+struct LogFrames<'a> {
+    msgs: Messages<'a>,
+    path: &'a Path,
+    k: Intrinsics,
+    t_base_cam: Isometry3<f64>,
+    stamps: Vec<u64>,
+    next: usize,
+    color: Option<(u64, Vec<u8>)>,
+    depth: Option<(u64, Vec<u16>)>,
+}
+
+impl LogFrames<'_> {
+    fn err(&self, what: String) -> SlamError {
+        SlamError::Camera(format!("{}: {what}", self.path.display()))
+    }
+
+    /// Checks an image against the camera and returns its pixels.
+    fn pixels<'m>(
+        &self,
+        im: &ros::ImageView<'m>,
+        encoding: &str,
+        bpp: u32,
+    ) -> Result<&'m [u8], SlamError> {
+        let (w, h) = (self.k.width, self.k.height);
+        if im.encoding != encoding || im.width != w || im.height != h {
+            return Err(self.err(format!(
+                "image at {:.3} s is {}×{} {}, the camera_info says {w}×{h} ({encoding})",
+                im.t_ns as f64 * 1e-9,
+                im.width,
+                im.height,
+                im.encoding
+            )));
+        }
+        let row = (w * bpp) as usize;
+        if im.step as usize == row {
+            return Ok(&im.data[..row * h as usize]);
+        }
+        Err(self.err(format!(
+            "image at {:.3} s has rows of {} bytes, not {row}",
+            im.t_ns as f64 * 1e-9,
+            im.step
+        )))
+    }
+}
+
+impl FrameSource for LogFrames<'_> {
+    fn intrinsics(&self) -> Intrinsics {
+        self.k
+    }
+    fn t_base_cam(&self) -> Isometry3<f64> {
+        self.t_base_cam
+    }
+    fn len(&self) -> usize {
+        self.stamps.len()
+    }
+    fn read(
+        &mut self,
+        i: usize,
+        rgb: &mut Vec<u8>,
+        depth: &mut Vec<u16>,
+    ) -> Result<i64, SlamError> {
+        if i < self.next || i >= self.stamps.len() {
+            return Err(self.err(format!(
+                "frame {i} asked for after frame {} (the log is read once, in order)",
+                self.next
+            )));
+        }
+        let want = self.stamps[i];
+        loop {
+            let have_color = self.color.as_ref().is_some_and(|c| c.0 == want);
+            let have_depth = self.depth.as_ref().is_some_and(|d| d.0 == want);
+            if have_color && have_depth {
+                let (_, c) = self.color.take().unwrap_or_default();
+                let (_, d) = self.depth.take().unwrap_or_default();
+                *rgb = c;
+                *depth = d;
+                self.next = i + 1;
+                return i64::try_from(want).map_err(|_| self.err("stamp out of range".into()));
+            }
+            let Some(m) = self.msgs.next() else {
+                return Err(self.err(format!(
+                    "the log ended before frame {i} at {:.3} s",
+                    want as f64 * 1e-9
+                )));
+            };
+            let topic = m.topic();
+            if topic != COLOR_TOPIC && topic != DEPTH_TOPIC {
+                continue;
+            }
+            // The first pass decoded these: an image that fails now was not a frame.
+            let Ok(im) = ros::decode_image(m.data()) else {
+                continue;
+            };
+            if im.t_ns != want {
+                continue;
+            }
+            if topic == COLOR_TOPIC {
+                let px = self.pixels(&im, "rgb8", 3)?;
+                self.color = Some((im.t_ns, px.to_vec()));
+            } else {
+                let px = self.pixels(&im, "16UC1", 2)?;
+                let d = px
+                    .chunks_exact(2)
+                    .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                    .collect();
+                self.depth = Some((im.t_ns, d));
+            }
+        }
+    }
+}
+
+/// The SLAM part of `viwo replay --pipeline`.
+pub struct SlamReplay<'a> {
+    /// The log.
+    pub path: &'a Path,
+    /// The daemon configuration ([slam], [tf], [fusion]).
+    pub cfg: &'a viwod::Config,
+    /// The filter configuration the daemon would run.
+    pub filter: viwo_fusion::FusionConfig,
+    /// IMU and wheel inputs, log order.
+    pub imu: Vec<ImuInput>,
+    /// See `imu`.
+    pub wheel: Vec<WheelTicks>,
+    /// The simulator's base_link truth (IMU samples), if the log has it.
+    pub truth: Vec<(i64, Isometry3<f64>)>,
+    /// Write the SLAM's `T_map_base` per frame here (TUM).
+    pub slam_out: Option<&'a PathBuf>,
+    /// Save the map here (SQLite, as the daemon's map_db).
+    pub map: Option<&'a PathBuf>,
+}
+
+/// The simulator truth of an IMU sample as `T_world_base`.
+pub fn truth_pose(t: &viwo_bus::SimTruth) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::from(Vector3::from(t.position_m)),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), t.yaw_rad),
+    )
+}
+
+impl SlamReplay<'_> {
+    /// Runs the closed loop over `scan`'s frames and prints the summary.
+    pub fn run(&self, scan: &CameraScan, out: &mut impl Write) -> Result<()> {
+        let Some(info) = &scan.info else {
+            bail!(
+                "{}: camera images but no {CAMERA_INFO_TOPIC}: the SLAM needs the intrinsics",
+                self.path.display()
+            );
+        };
+        let stamps = scan.frames();
+        if stamps.is_empty() {
+            bail!(
+                "{}: no RGB-D frame (a color and a depth image with the same stamp)",
+                self.path.display()
+            );
+        }
+        if self.imu.is_empty() {
+            bail!(
+                "{}: no /viwo/imu samples: the closed loop needs the IMU stream",
+                self.path.display()
+            );
+        }
+        let k = Intrinsics {
+            width: info.width,
+            height: info.height,
+            fx: info.fx,
+            fy: info.fy,
+            cx: info.cx,
+            cy: info.cy,
+            depth_scale_m: ros::DEPTH_UNIT_M,
+        };
+        let t_base_cam = self
+            .cfg
+            .slam_base_cam()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let mut slam_cfg = self.cfg.slam.clone();
+        slam_cfg.map_db = self.map.cloned();
+        if slam_cfg.mode == SlamMode::Localization && slam_cfg.map_db.is_none() {
+            bail!("[slam] mode = \"localization\" needs the map: give --map MAP.db");
+        }
+        let mode = match self.filter.mode {
+            m @ (Mode::Vo | Mode::VoWheel | Mode::Viwo) => m,
+            other => {
+                eprintln!(
+                    "viwo: the filter mode {other} takes no visual poses: replaying the SLAM \
+                     with viwo"
+                );
+                Mode::Viwo
+            }
+        };
+        let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
+        let mut slam = Slam::new(slam_cfg, k, t_base_cam, Some(clock.clone()))?;
+        let log = LogFile::open(self.path)?;
+        let mut frames = LogFrames {
+            msgs: log.messages()?,
+            path: self.path,
+            k,
+            t_base_cam,
+            stamps,
+            next: 0,
+            color: None,
+            depth: None,
+        };
+        let total = frames.stamps.len();
+        let bar = indicatif::ProgressBar::new(total as u64);
+        let t0 = clock.now_ns();
+        let r = offline::run(
+            &mut frames,
+            &SensorStreams {
+                imu: &self.imu,
+                wheel: &self.wheel,
+            },
+            &mut slam,
+            &self.filter,
+            mode,
+            &OfflineOptions::default(),
+            &mut |done, _| {
+                bar.set_position(done as u64);
+                std::ops::ControlFlow::Continue(())
+            },
+        )
+        .with_context(|| format!("replaying the SLAM over {}", self.path.display()))?;
+        bar.finish_and_clear();
+        let wall = clock.secs_since(t0);
+        if self.map.is_some() {
+            slam.save()?;
+        }
+        if let Some(p) = self.slam_out {
+            viwo_slam::map::write_tum(p, &r.slam_trajectory)?;
+        }
+        let s = &r.stats;
+        let ms = r.frame_ms.iter().sum::<f64>() / r.frame_ms.len().max(1) as f64;
+        writeln!(
+            out,
+            "slam ({mode}): {} RGB-D frames, tracked {} ({:.1} %), lost {}; {} keyframes, \
+             loops {} accepted of {} hypotheses; SLAM {ms:.2} ms/frame, whole replay {wall:.2} s; \
+             visual poses accepted {}, rejected {}",
+            s.frames,
+            s.tracked,
+            100.0 * s.tracked as f64 / s.frames.max(1) as f64,
+            s.lost,
+            s.keyframes,
+            r.loops_accepted(),
+            s.loop_hypotheses,
+            r.visual_accepted,
+            r.visual_rejected
+        )?;
+        if let Some(p) = self.slam_out {
+            writeln!(out, "wrote {} (T_map_base per frame)", p.display())?;
+        }
+        if let Some(m) = self.map {
+            writeln!(out, "map: {} ({} keyframes)", m.display(), s.keyframes)?;
+        }
+        if !self.truth.is_empty() {
+            let gt = crate::slam_cmd::trajectory("sim truth", &self.truth);
+            for (name, est) in [("slam", &r.slam_trajectory), ("fused", &r.fused_trajectory)] {
+                let e = crate::slam_cmd::trajectory(name, est);
+                match crate::slam_cmd::ape(&gt, &e) {
+                    Ok((a, how)) => writeln!(
+                        out,
+                        "APE vs the simulator's truth: {name:<5} rmse {:.4} m, max {:.4} m \
+                         ({} pairs, {how} aligned)",
+                        a.stats.rmse,
+                        a.stats.max,
+                        a.errors.len()
+                    )?,
+                    Err(e) => writeln!(out, "APE vs the simulator's truth: {name}: {e}")?,
+                }
+            }
+        }
+        Ok(())
+    }
+}
