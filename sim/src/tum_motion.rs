@@ -1,12 +1,18 @@
 //! A [`Motion`] that follows any planar path given as TUM poses
 //! (`timestamp tx ty tz qx qy qz qw`, one per line, `#` comments).
 //!
-//! x(t), y(t) and the unwrapped yaw(t) are natural cubic splines through the poses: they
-//! pass through every given pose exactly, and velocity *and* acceleration are continuous
-//! (C²), so the IMU model sees bounded, continuous accelerations instead of the spikes a
-//! piecewise-linear or C¹ interpolation would put at every pose. Times are shifted so the
-//! first pose is at t = 0 ([`TumMotion::t0_s`] keeps the original stamp); z, roll and
-//! pitch are ignored (the robot drives on a level floor).
+//! x(t), y(t) and the unwrapped yaw(t) are cubic splines through the poses: they pass
+//! through every given pose exactly, and velocity *and* acceleration are continuous (C²)
+//! while moving, so the IMU model sees bounded, continuous accelerations instead of the
+//! spikes a piecewise-linear or C¹ interpolation would put at every pose. Where the path
+//! stands still (position within 1 mm for 0.3 s or more; the heading likewise within
+//! 0.05°, so a turn in place holds the position and a straight holds the heading) the
+//! motion holds exactly, and the splines on either side start and end at zero speed: one
+//! spline through the whole path would ring through every stop by micrometres, and the
+//! simulated encoders would flicker between two ticks while the robot stands (which
+//! also keeps the filter from seeing the standstill it initializes on). Times are shifted
+//! so the first pose is at t = 0 ([`TumMotion::t0_s`] keeps the original stamp); z, roll
+//! and pitch are ignored (the robot drives on a level floor).
 //!
 //! A differential-drive robot only moves along its heading. The forward speed is the
 //! velocity projected on the yaw of the path; if the given path also moves sideways
@@ -149,7 +155,8 @@ pub fn parse_tum(text: &str) -> Result<Vec<TumPose>, TumError> {
     Ok(out)
 }
 
-/// A natural cubic spline through (t_i, y_i).
+/// A cubic spline through (t_i, y_i): natural (zero second derivative) or clamped (a
+/// given first derivative) at each end.
 #[derive(Debug, Clone, PartialEq)]
 struct Spline {
     t: Vec<f64>,
@@ -159,35 +166,49 @@ struct Spline {
 }
 
 impl Spline {
+    /// Natural at both ends.
+    #[cfg(test)]
     fn natural(t: &[f64], y: &[f64]) -> Spline {
+        Spline::new(t, y, None, None)
+    }
+
+    /// `start`/`end`: the first derivative there (clamped), or `None` (natural).
+    fn new(t: &[f64], y: &[f64], start: Option<f64>, end: Option<f64>) -> Spline {
         let n = t.len();
         let mut m = vec![0.0; n];
-        if n > 2 {
-            // Tridiagonal system for m_1..m_{n-2} (m_0 = m_{n-1} = 0), Thomas algorithm.
-            let k = n - 2;
-            let mut diag = vec![0.0; k];
-            let mut upper = vec![0.0; k];
-            let mut rhs = vec![0.0; k];
+        if n >= 2 {
+            // Tridiagonal system for m_0..m_{n-1}, Thomas algorithm.
+            let (mut lower, mut diag, mut upper, mut rhs) =
+                (vec![0.0; n], vec![1.0; n], vec![0.0; n], vec![0.0; n]);
+            if let Some(s0) = start {
+                let h = t[1] - t[0];
+                diag[0] = 2.0 * h;
+                upper[0] = h;
+                rhs[0] = 6.0 * ((y[1] - y[0]) / h - s0);
+            }
+            if let Some(s1) = end {
+                let h = t[n - 1] - t[n - 2];
+                lower[n - 1] = h;
+                diag[n - 1] = 2.0 * h;
+                rhs[n - 1] = 6.0 * (s1 - (y[n - 1] - y[n - 2]) / h);
+            }
             for i in 1..n - 1 {
                 let h0 = t[i] - t[i - 1];
                 let h1 = t[i + 1] - t[i];
-                diag[i - 1] = 2.0 * (h0 + h1);
-                upper[i - 1] = h1;
-                rhs[i - 1] = 6.0 * ((y[i + 1] - y[i]) / h1 - (y[i] - y[i - 1]) / h0);
+                lower[i] = h0;
+                diag[i] = 2.0 * (h0 + h1);
+                upper[i] = h1;
+                rhs[i] = 6.0 * ((y[i + 1] - y[i]) / h1 - (y[i] - y[i - 1]) / h0);
             }
-            // lower[i] (coefficient of m_{i}) for row i+1 is h_i = t[i+1] - t[i].
-            for r in 1..k {
-                let lower = t[r + 1] - t[r];
-                let w = lower / diag[r - 1];
+            for r in 1..n {
+                let w = lower[r] / diag[r - 1];
                 diag[r] -= w * upper[r - 1];
                 rhs[r] -= w * rhs[r - 1];
             }
-            let mut x = vec![0.0; k];
-            x[k - 1] = rhs[k - 1] / diag[k - 1];
-            for r in (0..k - 1).rev() {
-                x[r] = (rhs[r] - upper[r] * x[r + 1]) / diag[r];
+            m[n - 1] = rhs[n - 1] / diag[n - 1];
+            for r in (0..n - 1).rev() {
+                m[r] = (rhs[r] - upper[r] * m[r + 1]) / diag[r];
             }
-            m[1..n - 1].copy_from_slice(&x);
         }
         Spline {
             t: t.to_vec(),
@@ -217,18 +238,153 @@ impl Spline {
     }
 }
 
+/// One stretch of a [`Track`].
+#[derive(Debug, Clone, PartialEq)]
+enum Piece {
+    /// Standing still at `value` from `t0`.
+    Hold { t0: f64, value: f64 },
+    /// Moving: a spline, clamped to zero speed where it meets a hold.
+    Move { t0: f64, spline: Spline },
+}
+
+impl Piece {
+    fn t0(&self) -> f64 {
+        match self {
+            Piece::Hold { t0, .. } | Piece::Move { t0, .. } => *t0,
+        }
+    }
+}
+
+/// One coordinate of the path over time: splines through the poses, and exact holds
+/// where the path stands still. A single spline through a path that stops and starts
+/// rings through every stop (a cubic spline is global): the robot would creep back and
+/// forth by micrometres while standing, and its encoders would flicker between two ticks.
+#[derive(Debug, Clone, PartialEq)]
+struct Track {
+    pieces: Vec<Piece>,
+}
+
+impl Track {
+    /// Through (t_i, y_i), holding still over the index ranges `holds` (sorted, disjoint,
+    /// each at least two poses) at the median of their values.
+    fn new(t: &[f64], y: &[f64], holds: &[(usize, usize)]) -> Track {
+        let n = t.len();
+        let mut pieces = Vec::new();
+        let mut cursor = 0usize;
+        let mut from_hold: Option<f64> = None;
+        let add_move =
+            |a: usize, b: usize, start: Option<f64>, end: Option<f64>, out: &mut Vec<Piece>| {
+                let mut ys = y[a..=b].to_vec();
+                if let Some(v) = start {
+                    ys[0] = v;
+                }
+                if let Some(v) = end {
+                    ys[b - a] = v;
+                }
+                let spline = Spline::new(&t[a..=b], &ys, start.map(|_| 0.0), end.map(|_| 0.0));
+                out.push(Piece::Move { t0: t[a], spline });
+            };
+        for &(a, b) in holds {
+            // The median: exact for a clean track whose run took in the first pose of
+            // the next move (within the tolerance), the noise's centre for a mocap track.
+            let mut v = y[a..=b].to_vec();
+            v.sort_by(f64::total_cmp);
+            let value = if v.len() % 2 == 1 {
+                v[v.len() / 2]
+            } else {
+                0.5 * (v[v.len() / 2 - 1] + v[v.len() / 2])
+            };
+            if a > cursor {
+                add_move(cursor, a, from_hold, Some(value), &mut pieces);
+            }
+            pieces.push(Piece::Hold { t0: t[a], value });
+            cursor = b;
+            from_hold = Some(value);
+        }
+        if cursor < n - 1 {
+            add_move(cursor, n - 1, from_hold, None, &mut pieces);
+        }
+        Track { pieces }
+    }
+
+    /// Value, first and second derivative at `t`.
+    fn eval(&self, t: f64) -> (f64, f64, f64) {
+        let k = self
+            .pieces
+            .partition_point(|p| p.t0() <= t)
+            .saturating_sub(1);
+        match &self.pieces[k] {
+            Piece::Hold { value, .. } => (*value, 0.0, 0.0),
+            Piece::Move { spline, .. } => spline.eval(t),
+        }
+    }
+}
+
+/// Index ranges (first, last) of runs of consecutive poses all within `tol` of the run's
+/// first pose (by `dist`) and lasting at least `min_s`, with the poses at either end that
+/// stand out of the run's noise left out: on a clean track those are the robot creeping
+/// off or to a stop, which the move before or after must keep (held, the move would
+/// start ~`tol` late and catch up with a jolt).
+fn still_runs(
+    t: &[f64],
+    dist: impl Fn(usize, usize) -> f64,
+    tol: f64,
+    min_s: f64,
+) -> Vec<(usize, usize)> {
+    let mut runs = Vec::new();
+    let mut i = 0;
+    while i + 1 < t.len() {
+        let mut j = i;
+        while j + 1 < t.len() && dist(i, j + 1) <= tol {
+            j += 1;
+        }
+        let (mut a, mut b) = (i, j);
+        let mid = (a + b) / 2;
+        // The track's noise here: the median distance from the middle pose (0 on a clean
+        // track, where then anything that moved at all is trimmed).
+        let mut d: Vec<f64> = (a..=b).map(|k| dist(mid, k)).collect();
+        d.sort_by(f64::total_cmp);
+        let keep = (4.0 * d[d.len() / 2]).max(1e-7);
+        while b > mid && dist(mid, b) > keep {
+            b -= 1;
+        }
+        while a < mid && dist(mid, a) > keep {
+            a += 1;
+        }
+        if b > a && t[b] - t[a] >= min_s {
+            runs.push((a, b));
+            i = b;
+        }
+        i += 1;
+    }
+    runs
+}
+
+/// Positions closer than this to a run's first pose count as standing still, m (mocap
+/// noise is 0.1–0.3 mm; a robot starting at 0.5 m/s² leaves it after 63 ms).
+pub const STILL_POSITION_M: f64 = 1e-3;
+/// Headings closer than this to a run's first pose count as not turning, rad (0.05°).
+pub const STILL_YAW_RAD: f64 = 8.7e-4;
+/// The shortest standstill that is held exactly, s.
+pub const STILL_MIN_S: f64 = 0.3;
+
 /// A robot motion through given TUM poses.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TumMotion {
-    x: Spline,
-    y: Spline,
-    yaw: Spline,
+    x: Track,
+    y: Track,
+    yaw: Track,
+    /// The pose times (from 0).
+    t: Vec<f64>,
     t0_s: f64,
     duration_s: f64,
 }
 
 impl TumMotion {
-    /// Follows `poses` (at least two, increasing stamps).
+    /// Follows `poses` (at least two, increasing stamps). Where the poses stand still
+    /// (within [`STILL_POSITION_M`] for at least [`STILL_MIN_S`]) the robot stands
+    /// exactly still at their median position; likewise for the heading with
+    /// [`STILL_YAW_RAD`] (a turn in place holds the position, not the heading).
     pub fn from_poses(poses: &[TumPose]) -> Result<TumMotion, TumError> {
         if poses.len() < 2 {
             return Err(TumError::TooShort(poses.len()));
@@ -256,11 +412,24 @@ impl TumMotion {
             prev += d;
             yaw.push(prev);
         }
+        let still_xy = still_runs(
+            &t,
+            |i, j| (xs[j] - xs[i]).hypot(ys[j] - ys[i]),
+            STILL_POSITION_M,
+            STILL_MIN_S,
+        );
+        let still_yaw = still_runs(
+            &t,
+            |i, j| (yaw[j] - yaw[i]).abs(),
+            STILL_YAW_RAD,
+            STILL_MIN_S,
+        );
         let duration_s = t[t.len() - 1];
         Ok(TumMotion {
-            x: Spline::natural(&t, &xs),
-            y: Spline::natural(&t, &ys),
-            yaw: Spline::natural(&t, &yaw),
+            x: Track::new(&t, &xs, &still_xy),
+            y: Track::new(&t, &ys, &still_xy),
+            yaw: Track::new(&t, &yaw, &still_yaw),
+            t,
             t0_s: t0,
             duration_s,
         })
@@ -284,7 +453,7 @@ impl TumMotion {
     /// sampled at the poses and half-way between them, m/s.
     pub fn max_lateral_speed_m_s(&self) -> f64 {
         let mut worst: f64 = 0.0;
-        for w in self.x.t.windows(2) {
+        for w in self.t.windows(2) {
             for t in [w[0], 0.5 * (w[0] + w[1])] {
                 let (_, vx, _) = self.x.eval(t);
                 let (_, vy, _) = self.y.eval(t);
@@ -352,6 +521,58 @@ mod tests {
     }
 
     #[test]
+    fn clamped_spline_has_the_given_end_slopes() {
+        let t = [0.0, 0.4, 1.0, 1.3];
+        let y = [0.0, 0.2, 0.1, 0.5];
+        let s = Spline::new(&t, &y, Some(0.0), Some(-1.5));
+        assert!(s.eval(0.0).1.abs() < 1e-12 && (s.eval(1.3).1 + 1.5).abs() < 1e-12);
+        for (tk, yk) in t.iter().zip(y) {
+            assert!((s.eval(*tk).0 - yk).abs() < 1e-12);
+        }
+        // two knots, both clamped: the smooth step
+        let s = Spline::new(&[0.0, 2.0], &[1.0, 3.0], Some(0.0), Some(0.0));
+        assert!((s.eval(1.0).0 - 2.0).abs() < 1e-12 && (s.eval(1.0).1 - 1.5).abs() < 1e-12);
+    }
+
+    /// A mocap-like track (±0.2 mm noise): 2 s still, 1 m straight, 2 s still. The robot
+    /// stands exactly still (no creeping, so no encoder flicker) and drives between.
+    #[test]
+    fn standstills_are_held_exactly_through_noise() {
+        let noise = |k: usize| 2e-4 * (((k * 7919) % 101) as f64 / 50.0 - 1.0);
+        let poses: Vec<TumPose> = (0..=600)
+            .map(|k| {
+                let t = k as f64 * 0.01;
+                let u = ((t - 2.0) / 2.0).clamp(0.0, 1.0);
+                let x = u * u * (3.0 - 2.0 * u); // smoothstep: starts and ends at rest
+                TumPose::planar(t, x + noise(k), noise(k + 3), 0.001 * noise(k + 5))
+            })
+            .collect();
+        let m = TumMotion::from_poses(&poses).unwrap();
+        let before = m.state(0.0);
+        for k in 0..190 {
+            let s = m.state(k as f64 * 0.01);
+            assert_eq!(
+                (s.v_m_s, s.omega_rad_s, s.a_fwd_m_s2),
+                (0.0, 0.0, 0.0),
+                "{s:?}"
+            );
+            assert_eq!(
+                (s.x_m, s.y_m, s.yaw_rad),
+                (before.x_m, before.y_m, before.yaw_rad)
+            );
+        }
+        assert!(
+            before.x_m.abs() < 2e-4 && before.y_m.abs() < 2e-4,
+            "{before:?}"
+        );
+        let after = m.state(5.0);
+        assert_eq!(after.v_m_s, 0.0);
+        assert!((after.x_m - 1.0).abs() < 2e-4, "{after:?}");
+        let mid = m.state(3.0);
+        assert!((mid.v_m_s - 0.75).abs() < 0.01, "{mid:?}");
+    }
+
+    #[test]
     fn parse_rejects_bad_lines() {
         assert!(matches!(
             parse_tum("0 1 2 3 0 0 0\n"),
@@ -389,15 +610,27 @@ mod tests {
             .collect();
         let m = TumMotion::from_poses(&poses).unwrap();
         assert!((m.t0_s() - 100.0).abs() < 1e-12);
-        // Exact at the poses.
+        // Exact at the poses, but for a pose where a move starts that the standstill
+        // before it took in (within the stillness tolerances).
+        let mut off = 0;
         for p in &poses {
             let s = m.state(p.t_s - 100.0);
-            assert!((s.x_m - p.p[0]).abs() < 1e-9 && (s.y_m - p.p[1]).abs() < 1e-9);
+            let dp = (s.x_m - p.p[0]).hypot(s.y_m - p.p[1]);
             let dyaw = (s.yaw_rad - p.yaw() + std::f64::consts::PI)
                 .rem_euclid(std::f64::consts::TAU)
                 - std::f64::consts::PI;
-            assert!(dyaw.abs() < 1e-9);
+            assert!(
+                dp <= STILL_POSITION_M && dyaw.abs() <= STILL_YAW_RAD,
+                "{p:?}"
+            );
+            off += usize::from(dp > 1e-9 || dyaw.abs() > 1e-9);
         }
+        // 11 of 654: a pose where a move starts or ends, next to a stop or a turn
+        assert!(
+            off * 20 <= poses.len(),
+            "{off} of {} poses not exact",
+            poses.len()
+        );
         // Close in between, with consistent speeds and bounded accelerations.
         let mut t = 0.05;
         while t < path.period_s() - 0.2 {
