@@ -7,6 +7,7 @@
 //!   counter unwrapping, reset detection, one-way lower hull, two-way pings).
 //! - [`tf`]: the tree of coordinate frames ([`tf::TfTree`]: static and time-stamped
 //!   transforms, REP-103/REP-105 conventions).
+//! - [`tum`]: TUM trajectory lines, the format of every trajectory viwo writes.
 //!
 //! Nothing outside this crate reads the operating system's clocks (enforced by
 //! `clippy.toml`), so every component can be driven by simulated time in tests and replay.
@@ -15,6 +16,7 @@ pub mod component;
 pub mod tf;
 pub mod time;
 pub mod timesync;
+pub mod tum;
 
 pub use component::{Component, Progress};
 pub use tf::{TfError, TfTree};

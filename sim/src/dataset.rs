@@ -325,7 +325,7 @@ pub struct DatasetInfo {
 
 /// Seconds with nine decimals from ns, exactly (no float rounding in file names).
 pub fn stamp_s(ns: u64) -> String {
-    format!("{}.{:09}", ns / 1_000_000_000, ns % 1_000_000_000)
+    viwo_core::tum::stamp_s(i64::try_from(ns).unwrap_or(i64::MAX))
 }
 
 fn ns_of(t_s: f64) -> u64 {
@@ -333,19 +333,7 @@ fn ns_of(t_s: f64) -> u64 {
 }
 
 fn tum_line(ns: u64, t: &Isometry3<f64>) -> String {
-    let v = t.translation.vector;
-    let q = t.rotation.quaternion();
-    format!(
-        "{} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9}\n",
-        stamp_s(ns),
-        v.x,
-        v.y,
-        v.z,
-        q.i,
-        q.j,
-        q.k,
-        q.w
-    )
+    viwo_core::tum::line(i64::try_from(ns).unwrap_or(i64::MAX), t)
 }
 
 struct Out {

@@ -329,28 +329,14 @@ pub fn write_pcd(path: &Path, pts: &[MapPoint3]) -> Result<(), SlamError> {
     w.flush().map_err(io_err(path))
 }
 
-/// Writes poses as TUM (`t x y z qx qy qz qw`, t in s with nine decimals).
+/// Writes poses as TUM ([`viwo_core::tum::line`]: t in s with nine decimals; negative
+/// stamps are written as 0).
 pub fn write_tum(path: &Path, poses: &[(i64, Isometry3<f64>)]) -> Result<(), SlamError> {
     let f = std::fs::File::create(path).map_err(io_err(path))?;
     let mut w = BufWriter::new(f);
     for (t, p) in poses {
-        let v = p.translation.vector;
-        let q = p.rotation.quaternion();
-        let t = (*t).max(0);
-        writeln!(
-            w,
-            "{}.{:09} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9}",
-            t / 1_000_000_000,
-            t % 1_000_000_000,
-            v.x,
-            v.y,
-            v.z,
-            q.i,
-            q.j,
-            q.k,
-            q.w
-        )
-        .map_err(io_err(path))?;
+        w.write_all(viwo_core::tum::line((*t).max(0), p).as_bytes())
+            .map_err(io_err(path))?;
     }
     w.flush().map_err(io_err(path))
 }
