@@ -751,6 +751,26 @@ unsafe impl Zeroable for RgbdFrame {}
 // SAFETY: as above.
 unsafe impl Zeroable for CameraInfo {}
 
+/// A heap allocation of a zeroed `T`, for the 2 MB frame types that must never be built
+/// on the stack.
+pub fn boxed_zeroed<T: Zeroable>() -> Box<T> {
+    // (`Box::new_zeroed` would do, but needs Rust 1.92; the MSRV is 1.89.)
+    let layout = std::alloc::Layout::new::<T>();
+    if layout.size() == 0 {
+        // SAFETY: a dangling, aligned pointer is the valid Box of a zero-sized type, and
+        // `Zeroable` promises that the (empty) all-zero value is a valid `T`.
+        return unsafe { Box::from_raw(std::ptr::NonNull::<T>::dangling().as_ptr()) };
+    }
+    // SAFETY: the layout has a non-zero size, as `alloc_zeroed` requires.
+    let ptr = unsafe { std::alloc::alloc_zeroed(layout) }.cast::<T>();
+    if ptr.is_null() {
+        std::alloc::handle_alloc_error(layout);
+    }
+    // SAFETY: `ptr` is a fresh global-allocator allocation with `T`'s layout, zero-filled,
+    // and `Zeroable` promises that all-zero bytes are a valid `T`; the Box takes ownership.
+    unsafe { Box::from_raw(ptr) }
+}
+
 impl<T: Message + Copy> Publisher<T> {
     /// Writes `value` into a shared-memory sample, sends it and notifies the listeners.
     /// Returns the number of subscribers it reached.

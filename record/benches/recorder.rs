@@ -52,16 +52,7 @@ fn frames() -> Vec<Box<RgbdFrame>> {
 
 /// A zeroed frame on the heap (2 MB: never on the stack).
 fn zeroed_frame() -> Box<RgbdFrame> {
-    let layout = std::alloc::Layout::new::<RgbdFrame>();
-    // SAFETY: RgbdFrame is Zeroable (integers and arrays of them) and has a non-zero size;
-    // the pointer comes from the global allocator with RgbdFrame's layout.
-    unsafe {
-        let p = std::alloc::alloc_zeroed(layout).cast::<RgbdFrame>();
-        if p.is_null() {
-            std::alloc::handle_alloc_error(layout);
-        }
-        Box::from_raw(p)
-    }
+    viwo_bus::boxed_zeroed()
 }
 
 /// Writes `secs` of data at nominal rates; returns (input bytes, file bytes, CPU ns).

@@ -572,23 +572,9 @@ mod tests {
         assert_eq!(decode_viwo_wheel(w.bytes()).unwrap(), wh);
     }
 
-    /// A zeroed frame on the heap (megabytes: never on the stack).
-    fn zeroed_frame() -> Box<RgbdFrame> {
-        let layout = std::alloc::Layout::new::<RgbdFrame>();
-        // SAFETY: RgbdFrame is plain integers and arrays of them (all-zero is valid) and
-        // has a non-zero size; the pointer comes from the global allocator with its layout.
-        unsafe {
-            let p = std::alloc::alloc_zeroed(layout).cast::<RgbdFrame>();
-            if p.is_null() {
-                std::alloc::handle_alloc_error(layout);
-            }
-            Box::from_raw(p)
-        }
-    }
-
     #[test]
     fn images_camera_info_and_truth_read_back() {
-        let mut f = zeroed_frame();
+        let mut f = viwo_bus::boxed_zeroed::<RgbdFrame>();
         f.t_host_ns = 5_000_000_123;
         let (rgb, depth) = f.images_mut(4, 2);
         for (i, v) in rgb.iter_mut().enumerate() {

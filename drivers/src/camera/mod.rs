@@ -40,7 +40,7 @@ pub mod v4l2;
 use std::time::Duration;
 
 use serde::Deserialize;
-use viwo_bus::{CameraInfo, DeviceHealth, MAX_IMAGE_HEIGHT, MAX_IMAGE_WIDTH, RgbdFrame, Zeroable};
+use viwo_bus::{CameraInfo, DeviceHealth, MAX_IMAGE_HEIGHT, MAX_IMAGE_WIDTH, RgbdFrame};
 
 pub use driver::{CameraDriver, CameraSettings, CameraStats};
 
@@ -67,25 +67,7 @@ pub trait FrameOutputs {
     fn health(&mut self, h: &DeviceHealth);
 }
 
-/// A heap allocation of a zeroed `T`, for the 2 MB frame types that must never be built
-/// on the stack.
-pub fn boxed_zeroed<T: Zeroable>() -> Box<T> {
-    // (`Box::new_zeroed` would do, but needs Rust 1.92; the MSRV is 1.89.)
-    let layout = std::alloc::Layout::new::<T>();
-    if layout.size() == 0 {
-        // SAFETY: a dangling, aligned pointer is the valid Box of a zero-sized type, and
-        // `Zeroable` promises that the (empty) all-zero value is a valid `T`.
-        return unsafe { Box::from_raw(std::ptr::NonNull::<T>::dangling().as_ptr()) };
-    }
-    // SAFETY: the layout has a non-zero size, as `alloc_zeroed` requires.
-    let ptr = unsafe { std::alloc::alloc_zeroed(layout) }.cast::<T>();
-    if ptr.is_null() {
-        std::alloc::handle_alloc_error(layout);
-    }
-    // SAFETY: `ptr` is a fresh global-allocator allocation with `T`'s layout, zero-filled,
-    // and `Zeroable` promises that all-zero bytes are a valid `T`; the Box takes ownership.
-    unsafe { Box::from_raw(ptr) }
-}
+pub use viwo_bus::boxed_zeroed;
 
 /// A [`FrameOutputs`] that keeps the latest frame in one heap buffer (for tests and
 /// tools). Like the bus, it zeroes the frame before every fill.
