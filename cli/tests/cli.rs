@@ -242,6 +242,7 @@ fn eval_slam_on_a_generated_dataset_then_map_info_and_export() {
         n * 15,
         "3 floats + 3 colour bytes per point"
     );
+    open3d_reads(&ply, n);
     let png = std::fs::read(dir.path().join("grid.png")).unwrap();
     assert!(png.starts_with(b"\x89PNG\r\n\x1a\n") && png.len() > 100);
     let yaml = std::fs::read_to_string(dir.path().join("grid.yaml")).unwrap();
@@ -249,6 +250,48 @@ fn eval_slam_on_a_generated_dataset_then_map_info_and_export() {
         yaml.contains("image: grid.png") && yaml.contains("resolution: 0.05"),
         "{yaml}"
     );
+}
+
+/// Open3D reads the exported PLY with all `n` points and their colours. Skipped without
+/// the project venv's open3d, unless `VIWO_REQUIRE_CROSSCHECK=1` (the test command).
+fn open3d_reads(ply: &str, n: usize) {
+    let require = std::env::var("VIWO_REQUIRE_CROSSCHECK").is_ok_and(|v| v == "1");
+    let py = std::env::var_os("VIWO_PYTHON").map_or_else(
+        || std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/pyenv/bin/python"),
+        std::path::PathBuf::from,
+    );
+    let o = Command::new(&py)
+        .arg("-c")
+        .arg("import sys, open3d as o3d; p = o3d.io.read_point_cloud(sys.argv[1]); print(len(p.points), p.has_colors())")
+        .arg(ply)
+        .output();
+    let missing = match &o {
+        Err(e) => Some(format!("{}: {e}", py.display())),
+        Ok(o)
+            if !o.status.success()
+                && String::from_utf8_lossy(&o.stderr).contains("No module named") =>
+        {
+            Some(format!("{} has no open3d", py.display()))
+        }
+        Ok(_) => None,
+    };
+    if let Some(why) = missing {
+        assert!(
+            !require,
+            "VIWO_REQUIRE_CROSSCHECK=1 but {why} (scripts/setup.sh installs it)"
+        );
+        eprintln!("SKIPPED the Open3D check: {why}");
+        return;
+    }
+    let o = o.unwrap();
+    assert!(
+        o.status.success(),
+        "open3d: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(out.trim(), format!("{n} True"), "Open3D read {out}");
+    println!("Open3D read the exported PLY: {n} points with colours");
 }
 
 /// Ctrl-C during `viwo eval slam`: exit 130 after writing the estimate, the summary and
