@@ -28,6 +28,12 @@ pub fn info(path: &Path) -> Result<()> {
         }
     )?;
     let Some((first, last)) = info.span_ns() else {
+        if !info.complete {
+            bail!(
+                "{}: not an MCAP log, or damaged from its first record",
+                path.display()
+            );
+        }
         writeln!(out, "no messages")?;
         return Ok(());
     };
@@ -102,29 +108,48 @@ pub fn read_samples(path: &Path) -> Result<Samples> {
     let log = LogFile::open(path)?;
     let mut s = Samples::default();
     let mut bad = 0u64;
-    log.for_each(|m| match m.topic {
-        "/viwo/imu" => match ros::decode_viwo_imu(m.data) {
-            Ok(v) => s.imu.push((m.log_time_ns, v)),
-            Err(_) => bad += 1,
-        },
-        "/viwo/wheel" => match ros::decode_viwo_wheel(m.data) {
-            Ok(v) => s.wheel.push((m.log_time_ns, v)),
-            Err(_) => bad += 1,
-        },
-        "/odom_combined" => match decode_odom_pose(m.data) {
-            Ok(v) => s.odom.push(v),
-            Err(_) => bad += 1,
-        },
-        "/viwo/sim_truth" => match ros::decode_truth(m.data) {
-            Ok(t) if t.device == viwo_bus::DeviceKind::Imu as u8 => {
-                let pose = crate::replay_slam::truth_pose(&t);
-                s.truth.push((t.t_true_ns as i64, pose));
-            }
-            Ok(_) => {}
-            Err(_) => bad += 1,
-        },
-        topic => s.camera.note(topic, m.data),
+    let (mut first_ns, mut last_ns) = (u64::MAX, 0u64);
+    let (n, clean) = log.for_each(|m| {
+        first_ns = first_ns.min(m.log_time_ns);
+        last_ns = last_ns.max(m.log_time_ns);
+        match m.topic {
+            "/viwo/imu" => match ros::decode_viwo_imu(m.data) {
+                Ok(v) => s.imu.push((m.log_time_ns, v)),
+                Err(_) => bad += 1,
+            },
+            "/viwo/wheel" => match ros::decode_viwo_wheel(m.data) {
+                Ok(v) => s.wheel.push((m.log_time_ns, v)),
+                Err(_) => bad += 1,
+            },
+            "/odom_combined" => match decode_odom_pose(m.data) {
+                Ok(v) => s.odom.push(v),
+                Err(_) => bad += 1,
+            },
+            "/viwo/sim_truth" => match ros::decode_truth(m.data) {
+                Ok(t) if t.device == viwo_bus::DeviceKind::Imu as u8 => {
+                    let pose = crate::replay_slam::truth_pose(&t);
+                    s.truth.push((t.t_true_ns as i64, pose));
+                }
+                Ok(_) => {}
+                Err(_) => bad += 1,
+            },
+            topic => s.camera.note(topic, m.data),
+        }
     })?;
+    if n == 0 && !clean {
+        bail!(
+            "{}: not an MCAP log, or damaged from its first record",
+            path.display()
+        );
+    }
+    if !clean {
+        eprintln!(
+            "{}: cut short (a crash or a full disk?): using the {n} messages of its first \
+             {:.3} s (`viwo log recover` makes the file complete)",
+            path.display(),
+            last_ns.saturating_sub(first_ns) as f64 * 1e-9
+        );
+    }
     bad += s.camera.bad;
     if bad > 0 {
         eprintln!(
@@ -228,6 +253,12 @@ pub struct PipelineArgs {
 pub fn pipeline(path: &Path, args: &PipelineArgs) -> Result<()> {
     use viwod::{Config, Mode};
     let s = read_samples(path)?;
+    if s.imu.is_empty() {
+        bail!(
+            "{}: no /viwo/imu messages: nothing for the filter to run on",
+            path.display()
+        );
+    }
     // A log of `viwod --sim` has the simulator's truth: its wheel geometry is [sim]'s.
     let mode = if s.truth.is_empty() {
         Mode::Hardware

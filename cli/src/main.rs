@@ -259,6 +259,22 @@ fn check_config(file: &std::path::Path, sim: bool) -> ExitCode {
     }
 }
 
+/// The error and its causes, `: `-separated, without repeating a cause that an error's
+/// own message already quotes (`file: No such file (os error 2)` once, not twice).
+fn report(e: &anyhow::Error) -> String {
+    let mut msg = String::new();
+    for cause in e.chain() {
+        let c = cause.to_string();
+        if !msg.contains(&c) {
+            if !msg.is_empty() {
+                msg.push_str(": ");
+            }
+            msg.push_str(&c);
+        }
+    }
+    msg
+}
+
 fn stop_flag() -> Result<Arc<AtomicBool>> {
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -372,7 +388,7 @@ fn main() -> ExitCode {
             {
                 return ExitCode::SUCCESS;
             }
-            eprintln!("viwo: {e:#}");
+            eprintln!("viwo: {}", report(&e));
             ExitCode::from(1)
         }
     }

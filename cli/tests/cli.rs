@@ -339,6 +339,32 @@ fn interrupted_run_keeps_what_was_done(ds: &str, dir: &std::path::Path, frames: 
 }
 
 #[test]
+fn log_tools_name_a_file_that_is_not_a_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("notes.mcap");
+    std::fs::write(&bad, "not a log\n").unwrap();
+    let bad = bad.to_str().unwrap();
+    for args in [
+        &["log", "info", bad][..],
+        &["replay", "--pipeline", bad],
+        &["replay", bad],
+    ] {
+        let (code, out, err) = viwo(args);
+        assert_eq!(code, 1, "{args:?}: {out}{err}");
+        assert!(
+            err.contains(bad) && err.contains("not an MCAP log"),
+            "{args:?}: {err}"
+        );
+    }
+    let missing = dir.path().join("gone.mcap");
+    let (code, _, err) = viwo(&["replay", "--pipeline", missing.to_str().unwrap()]);
+    assert_eq!(code, 1);
+    // the OS error once, after the file name
+    assert_eq!(err.matches("No such file or directory").count(), 1, "{err}");
+    assert!(err.contains("gone.mcap"), "{err}");
+}
+
+#[test]
 fn eval_slam_and_map_info_name_the_missing_or_malformed_input() {
     let dir = tempfile::tempdir().unwrap();
     let est = dir.path().join("est.tum");

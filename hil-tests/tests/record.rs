@@ -453,6 +453,19 @@ fn a_recording_replays_through_the_filter_and_the_slam_and_onto_the_bus() {
     assert_eq!(digest(&again), digest(&out));
     assert!(again.contains("not replayed (--no-slam)"), "{again}");
 
+    // A log cut short (a crash): replayed up to its last intact record, and said so.
+    let bytes = std::fs::read(log).unwrap();
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let (ok, part) = viwo_out(&["replay", "--pipeline", cut.to_str().unwrap(), "--no-slam"]);
+    assert!(ok, "{part}");
+    assert!(part.contains("cut short"), "{part}");
+    let imu_part = number_after(&part, "pipeline:") as u64;
+    assert!(
+        imu_part > 0 && imu_part < imu,
+        "{imu_part} of {imu}: {part}"
+    );
+
     // Onto the bus at 4× speed: every logged IMU sample arrives, stamps as recorded.
     let bus = Bus::open(&format!("hil-replay-{}", std::process::id()), &ns).unwrap();
     let sub = bus.subscriber::<ImuSample>().unwrap();
