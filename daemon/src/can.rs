@@ -9,7 +9,7 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::thread::JoinHandle;
 
-use viwo_bus::{Bus, WheelSample};
+use viwo_bus::WheelSample;
 use viwo_core::time::Clock;
 use viwo_drivers::stm32_can::{SocketCanConnector, Stm32CanDriver, probe_can_support};
 use viwo_sim::Stm32Model;
@@ -89,12 +89,8 @@ pub fn spawn_wheel_can(
             rt.apply_to_current_thread("wheel");
             // The simulated device lives exactly as long as its reader.
             let _sim = sim;
-            let bus = match Bus::open(name, &ns) {
-                Ok(b) => b,
-                Err(e) => {
-                    tracing::error!(error = %e, "wheel reader cannot open the bus");
-                    return;
-                }
+            let Some(bus) = crate::run::open_bus(name, &ns) else {
+                return;
             };
             let out = match BusOutputs::<WheelSample>::new(&bus) {
                 Ok(o) => o,

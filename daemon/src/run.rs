@@ -237,6 +237,25 @@ fn spawn_rt(
     })
 }
 
+/// Opens a thread's own bus node (named after the thread), or logs why it cannot.
+pub(crate) fn open_bus(node: &str, ns: &str) -> Option<Bus> {
+    Bus::open(node, ns)
+        .map_err(|e| tracing::error!(error = %e, thread = node, "cannot open the bus"))
+        .ok()
+}
+
+/// The serial connector of a device's reader thread.
+fn serial_connector(
+    device: &'static str,
+    port: &str,
+    baud: u32,
+) -> Result<SerialConnector, StartError> {
+    SerialConnector::new(port, baud).map_err(|e| StartError::Device {
+        device,
+        message: format!("cannot create the serial runtime: {e}"),
+    })
+}
+
 fn spawn_imu(
     cfg: &Config,
     port: String,
@@ -247,17 +266,10 @@ fn spawn_imu(
     let mut drv_cfg = cfg.imu.clone();
     drv_cfg.port = Some(port.clone());
     let ns = cfg.bus.namespace.clone();
-    let connector = SerialConnector::new(&port, drv_cfg.baud).map_err(|e| StartError::Device {
-        device: "imu",
-        message: format!("cannot create the serial runtime: {e}"),
-    })?;
+    let connector = serial_connector("imu", &port, drv_cfg.baud)?;
     spawn_rt("viwod-imu", &cfg.realtime, "imu", move || {
-        let bus = match Bus::open("viwod-imu", &ns) {
-            Ok(b) => b,
-            Err(e) => {
-                tracing::error!(error = %e, "imu reader cannot open the bus");
-                return;
-            }
+        let Some(bus) = open_bus("viwod-imu", &ns) else {
+            return;
         };
         match BusOutputs::<ImuSample>::new(&bus) {
             Ok(out) => match Hi226Driver::new(drv_cfg, connector, clock.clone(), out) {
@@ -279,17 +291,10 @@ fn spawn_wheel(
     let mut drv_cfg = cfg.stm32.clone();
     drv_cfg.port = Some(port.clone());
     let ns = cfg.bus.namespace.clone();
-    let connector = SerialConnector::new(&port, drv_cfg.baud).map_err(|e| StartError::Device {
-        device: "stm32",
-        message: format!("cannot create the serial runtime: {e}"),
-    })?;
+    let connector = serial_connector("stm32", &port, drv_cfg.baud)?;
     spawn_rt("viwod-wheel", &cfg.realtime, "wheel", move || {
-        let bus = match Bus::open("viwod-wheel", &ns) {
-            Ok(b) => b,
-            Err(e) => {
-                tracing::error!(error = %e, "wheel reader cannot open the bus");
-                return;
-            }
+        let Some(bus) = open_bus("viwod-wheel", &ns) else {
+            return;
         };
         let limits = drv_cfg.commands;
         match BusOutputs::<WheelSample>::new(&bus) {
@@ -319,12 +324,8 @@ fn spawn_fusion(
             message,
         })?;
     spawn_rt("viwod-fusion", &cfg.realtime, "fusion", move || {
-        let bus = match Bus::open("viwod-fusion", &ns) {
-            Ok(b) => b,
-            Err(e) => {
-                tracing::error!(error = %e, "fusion cannot open the bus");
-                return;
-            }
+        let Some(bus) = open_bus("viwod-fusion", &ns) else {
+            return;
         };
         match crate::fusion_thread::FusionThread::new(&bus, &filter, clock.clone()) {
             Ok(f) => drive(f, &bus, &*clock, &stop, hang.as_ref()),
@@ -349,12 +350,8 @@ fn spawn_slam(
     })?;
     // Not realtime: the SLAM must never delay the IMU reader or the filter.
     spawn("viwod-slam", move || {
-        let bus = match Bus::open("viwod-slam", &ns) {
-            Ok(b) => b,
-            Err(e) => {
-                tracing::error!(error = %e, "slam cannot open the bus");
-                return;
-            }
+        let Some(bus) = open_bus("viwod-slam", &ns) else {
+            return;
         };
         match crate::slam_thread::SlamThread::new(&bus, slam_cfg, t_base_cam, clock.clone()) {
             Ok(s) => drive(
@@ -380,13 +377,9 @@ fn spawn_recorder(
     // Subscribing happens before the readers start, so the log misses nothing.
     let (tx, rx) = std::sync::mpsc::channel();
     let h = spawn("viwod-recorder", move || {
-        let bus = match Bus::open("viwod-recorder", &ns) {
-            Ok(b) => b,
-            Err(e) => {
-                tracing::error!(error = %e, "recorder cannot open the bus");
-                let _ = tx.send(());
-                return;
-            }
+        let Some(bus) = open_bus("viwod-recorder", &ns) else {
+            let _ = tx.send(());
+            return;
         };
         let wall_s = viwo_core::time::wall_clock_unix_s();
         let rec = viwo_record::recorder::Recorder::new(&bus, log_cfg, &dir, clock.clone(), wall_s);
