@@ -6,7 +6,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
-use viwo_bus::{Bus, ImuSample, WheelSample};
+use viwo_bus::{
+    Bus, CameraInfo, ColorFormat, FixedName, ImuSample, MAX_IMAGE_HEIGHT, MAX_IMAGE_WIDTH,
+    RgbdFrame, WheelSample,
+};
 use viwo_core::time::{Clock, MonotonicClock};
 use viwo_record::reader::LogFile;
 use viwo_record::ros;
@@ -168,9 +171,11 @@ fn decode_odom_pose(b: &[u8]) -> Result<(u64, [f64; 3], [f64; 4]), viwo_record::
     Ok((t, r.f64s()?, r.f64s()?))
 }
 
-/// `viwo replay FILE`: publishes the log's IMU and wheel samples on the bus at their
-/// recorded pace (× `rate`), optionally in a loop. Samples keep their recorded stamps.
-/// (Camera frames are replayed through the SLAM by `--pipeline`, not onto the bus.)
+/// `viwo replay FILE`: publishes what the log's sensors published — IMU and wheel
+/// samples, camera frames and camera_info — back onto the bus at the recorded pace
+/// (× `rate`), optionally in a loop, so the daemon's consumers (a viwod without devices,
+/// `viwo echo|hz|snapshot`, other processes) see the run again. Samples keep their
+/// recorded stamps. One pass over the file per loop: frames are never all decoded at once.
 pub fn replay(
     ns: &str,
     path: &Path,
@@ -178,56 +183,154 @@ pub fn replay(
     looping: bool,
     stop: Arc<AtomicBool>,
 ) -> Result<()> {
+    use crate::replay_slam::{CAMERA_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC};
     if !(rate > 0.0 && rate.is_finite()) {
         bail!("--rate must be > 0, got {rate}");
     }
     let s = read_samples(path)?;
-    if s.imu.is_empty() && s.wheel.is_empty() {
+    if s.imu.is_empty() && s.wheel.is_empty() && s.camera.frames().is_empty() {
         bail!(
-            "{}: no /viwo/imu or /viwo/wheel messages to replay",
+            "{}: no /viwo/imu, /viwo/wheel or camera messages to replay",
             path.display()
         );
     }
+    let log = LogFile::open(path)?;
     let bus = Bus::open(&format!("viwo-replay-{}", std::process::id()), ns)?;
     let imu_pub = bus.publisher::<ImuSample>()?;
     let wheel_pub = bus.publisher::<WheelSample>()?;
-    // Merge both streams by log time.
-    let mut events: Vec<(u64, Result<ImuSample, WheelSample>)> = s
-        .imu
-        .iter()
-        .map(|(t, v)| (*t, Ok(*v)))
-        .chain(s.wheel.iter().map(|(t, v)| (*t, Err(*v))))
-        .collect();
-    events.sort_by_key(|e| e.0);
+    let frame_pub = bus.publisher::<RgbdFrame>()?;
+    let info_pub = bus.publisher::<CameraInfo>()?;
+    // The camera's nominal rate, from the logged frames (camera_info does not log it).
+    let fps = {
+        let f = s.camera.frames();
+        match (f.first(), f.last()) {
+            (Some(a), Some(b)) if f.len() > 1 && b > a => {
+                ((f.len() - 1) as f64 / ((b - a) as f64 * 1e-9)) as f32
+            }
+            _ => 0.0,
+        }
+    };
     let clock = MonotonicClock::new();
-    let t_log0 = events[0].0;
     let mut pass = 0u64;
     loop {
         pass += 1;
         let t_start = clock.now_ns();
-        let mut n = 0u64;
-        for (t, ev) in &events {
+        let mut t_log0: Option<u64> = None;
+        let (mut n_imu, mut n_wheel, mut n_frames) = (0u64, 0u64, 0u64);
+        let mut color: Option<(u64, Vec<u8>)> = None;
+        let mut depth: Option<(u64, Vec<u8>)> = None;
+        for m in log.messages()? {
             if stop.load(Ordering::Relaxed) {
                 return Ok(());
             }
-            let due = t_start + ((t - t_log0) as f64 / rate) as u64;
-            clock.sleep_until_ns(due);
-            match ev {
-                Ok(imu) => imu_pub.publish(imu)?,
-                Err(w) => wheel_pub.publish(w)?,
-            };
-            n += 1;
+            let topic = m.topic();
+            let wanted = matches!(
+                topic,
+                "/viwo/imu" | "/viwo/wheel" | COLOR_TOPIC | DEPTH_TOPIC | CAMERA_INFO_TOPIC
+            );
+            if !wanted {
+                continue;
+            }
+            let t = m.log_time_ns();
+            let t0 = *t_log0.get_or_insert(t);
+            clock.sleep_until_ns(t_start + (t.saturating_sub(t0) as f64 / rate) as u64);
+            // Messages the first pass could not decode were counted there; skip them.
+            match topic {
+                "/viwo/imu" => {
+                    if let Ok(v) = ros::decode_viwo_imu(m.data()) {
+                        imu_pub.publish(&v)?;
+                        n_imu += 1;
+                    }
+                }
+                "/viwo/wheel" => {
+                    if let Ok(v) = ros::decode_viwo_wheel(m.data()) {
+                        wheel_pub.publish(&v)?;
+                        n_wheel += 1;
+                    }
+                }
+                CAMERA_INFO_TOPIC => {
+                    if let Ok(c) = ros::decode_camera_info(m.data()) {
+                        info_pub.publish(&camera_info(&c, fps))?;
+                    }
+                }
+                _ => {
+                    let Ok(im) = ros::decode_image(m.data()) else {
+                        continue;
+                    };
+                    let slot = if topic == COLOR_TOPIC {
+                        &mut color
+                    } else {
+                        &mut depth
+                    };
+                    *slot = Some((im.t_ns, im.data.to_vec()));
+                    if let (Some((tc, c)), Some((td, d))) = (&color, &depth)
+                        && tc == td
+                        && let Some((w, h)) = frame_size(c.len(), d.len(), &s.camera)
+                    {
+                        n_frames += 1;
+                        frame_pub.publish_in_place(|f| {
+                            f.seq = n_frames;
+                            f.t_host_ns = *tc;
+                            f.t_rx_ns = t;
+                            f.t_device_ns = *tc;
+                            f.color_format = ColorFormat::Rgb8 as u32;
+                            f.depth_scale_m = ros::DEPTH_UNIT_M as f32;
+                            f.flags = RgbdFrame::HAS_COLOR | RgbdFrame::HAS_DEPTH;
+                            let (rgb, dep) = f.images_mut(w, h);
+                            rgb.copy_from_slice(&c[..rgb.len()]);
+                            for (v, b) in dep.iter_mut().zip(d.chunks_exact(2)) {
+                                *v = u16::from_le_bytes([b[0], b[1]]);
+                            }
+                        })?;
+                        color = None;
+                        depth = None;
+                    }
+                }
+            }
         }
         eprintln!(
-            "replayed {n} samples ({} imu, {} wheel) in {:.2} s, pass {pass}",
-            s.imu.len(),
-            s.wheel.len(),
+            "replayed {n_imu} imu, {n_wheel} wheel samples and {n_frames} camera frames in {:.2} s, pass {pass}",
             clock.secs_since(t_start)
         );
         if !looping {
             return Ok(());
         }
     }
+}
+
+/// The bus camera_info of a logged one.
+fn camera_info(c: &ros::CameraInfoMsg, fps: f32) -> CameraInfo {
+    let mut distortion = [0.0; 5];
+    for (d, v) in distortion.iter_mut().zip(&c.distortion) {
+        *d = *v;
+    }
+    CameraInfo {
+        t_host_ns: c.t_ns,
+        width: c.width,
+        height: c.height,
+        fx: c.fx,
+        fy: c.fy,
+        cx: c.cx,
+        cy: c.cy,
+        distortion,
+        depth_scale_m: ros::DEPTH_UNIT_M as f32,
+        fps,
+        frame_id: FixedName::new(&c.frame_id),
+        ..Default::default()
+    }
+}
+
+/// Width and height of a logged frame whose color has `rgb` bytes and depth `depth`
+/// bytes: camera_info's, if they match it and fit a bus frame.
+fn frame_size(
+    rgb: usize,
+    depth: usize,
+    cam: &crate::replay_slam::CameraScan,
+) -> Option<(u32, u32)> {
+    let c = cam.info.as_ref()?;
+    let n = c.width as usize * c.height as usize;
+    let fits = c.width as usize <= MAX_IMAGE_WIDTH && c.height as usize <= MAX_IMAGE_HEIGHT;
+    (fits && rgb == 3 * n && depth == 2 * n).then_some((c.width, c.height))
 }
 
 /// What `viwo replay --pipeline` writes and runs.

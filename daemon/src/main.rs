@@ -30,6 +30,11 @@ struct Args {
     /// With --sim: no synthetic camera (it costs about a core at 30 fps).
     #[arg(long)]
     no_camera: bool,
+    /// Read no devices: run the filter and the SLAM on the IMU, wheel and camera topics
+    /// another process publishes, e.g. `viwo replay LOG` (the built-in defaults are used
+    /// when no config is given).
+    #[arg(long, conflicts_with = "sim")]
+    bus_input: bool,
     /// Record the field log (MCAP) into DIR (overrides `[log] dir`).
     #[arg(long, value_name = "DIR")]
     log_dir: Option<PathBuf>,
@@ -81,6 +86,7 @@ fn main() -> ExitCode {
     let cfg = match (&path, mode) {
         (Some(p), _) => Config::load(p, mode),
         (None, Mode::Sim) => Ok(Config::default()),
+        (None, Mode::Hardware) if args.bus_input => Ok(Config::default()),
         (None, Mode::Hardware) => Err(ConfigError::NotFound),
     };
     let mut cfg = match cfg {
@@ -117,6 +123,7 @@ fn main() -> ExitCode {
         duration: args.duration.map(Duration::from_secs_f64),
         sim_dir: args.sim_dir,
         debug_hang,
+        bus_input: args.bus_input,
         log_dir: args.log_dir,
     };
     match viwod::run(&cfg, mode, &opts, stop) {

@@ -36,6 +36,10 @@ pub struct RunOptions {
     pub sim_dir: Option<PathBuf>,
     /// Test-only fault injection: make one thread hang.
     pub debug_hang: Option<DebugHang>,
+    /// Read no devices: the filter and the SLAM consume the IMU, wheel and camera topics
+    /// another process publishes (`viwo replay LOG`: a recorded run through the live
+    /// threads, with the bus tools attached).
+    pub bus_input: bool,
     /// Record the field log here (overrides `[log] dir`).
     pub log_dir: Option<PathBuf>,
 }
@@ -578,7 +582,11 @@ pub fn run(
         }
         None => None,
     };
+    if opts.bus_input {
+        tracing::info!("bus input: no device readers; the filter and the SLAM read the bus");
+    }
     if cfg.imu.enabled
+        && !opts.bus_input
         && let Some(port) = imu_port
     {
         threads.push((
@@ -592,7 +600,7 @@ pub fn run(
             )?,
         ));
     }
-    if cfg.stm32.enabled {
+    if cfg.stm32.enabled && !opts.bus_input {
         match (cfg.stm32.transport, stm32_port) {
             (Stm32Transport::Serial, Some(port)) => {
                 threads.push((
@@ -633,7 +641,7 @@ pub fn run(
             )?,
         ));
     }
-    if mode == Mode::Hardware && cfg.camera.enabled {
+    if mode == Mode::Hardware && cfg.camera.enabled && !opts.bus_input {
         threads.push((
             "camera",
             crate::camera::spawn_camera(
@@ -658,10 +666,11 @@ pub fn run(
             )?,
         ));
     }
-    let camera_runs = match mode {
-        Mode::Hardware => cfg.camera.enabled,
-        Mode::Sim => cfg.sim.camera_enabled,
-    };
+    let camera_runs = opts.bus_input
+        || match mode {
+            Mode::Hardware => cfg.camera.enabled,
+            Mode::Sim => cfg.sim.camera_enabled,
+        };
     if cfg.slam.enabled && camera_runs {
         threads.push((
             "slam",
@@ -741,7 +750,15 @@ pub fn run(
         }
         let now = clock.now_ns();
         if let Some(line) = status.poll(now, latest.values()) {
-            tracing::info!(target: "viwod::status", "{line}");
+            if opts.bus_input && latest.is_empty() {
+                tracing::info!(
+                    target: "viwod::status",
+                    "bus input: no device readers here; the filter and the SLAM read what \
+                     another process publishes (viwo replay)"
+                );
+            } else {
+                tracing::info!(target: "viwod::status", "{line}");
+            }
         }
         if now >= next_systemd_status {
             next_systemd_status = now + 1_000_000_000;

@@ -8,7 +8,10 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use viwo_bus::{Bus, DeviceHealth, DeviceKind, ImuSample, LinkState, Odometry};
+use viwo_bus::{
+    Bus, CameraInfo, DeviceHealth, DeviceKind, ImuSample, LinkState, Odometry, RgbdFrame,
+    VisualPoseMsg,
+};
 use viwo_core::time::{Clock, MonotonicClock};
 use viwo_hil_tests::{Daemon, bin, namespace};
 
@@ -466,33 +469,111 @@ fn a_recording_replays_through_the_filter_and_the_slam_and_onto_the_bus() {
         "{imu_part} of {imu}: {part}"
     );
 
-    // Onto the bus at 4× speed: every logged IMU sample arrives, stamps as recorded.
+    // Onto the bus at 4× speed: every logged IMU sample arrives, stamps as recorded, and
+    // the camera frames and camera_info with them.
     let bus = Bus::open(&format!("hil-replay-{}", std::process::id()), &ns).unwrap();
     let sub = bus.subscriber::<ImuSample>().unwrap();
+    let cam = bus.subscriber::<RgbdFrame>().unwrap();
+    let info = bus.subscriber::<CameraInfo>().unwrap();
     let mut child = Command::new(bin("viwo"))
         .args(["--namespace", &ns, "replay", log, "--rate", "4"])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    let (mut n, mut last) = (0u64, 0u64);
-    let mut ordered = true;
-    let drain = |n: &mut u64, last: &mut u64, ordered: &mut bool| {
+    let (mut n, mut last, mut ordered) = (0u64, 0u64, true);
+    let (mut n_frames, mut last_frame, mut frames_ok) = (0u64, 0u64, true);
+    let mut infos: Vec<CameraInfo> = Vec::new();
+    let mut drain = || {
         while let Some(s) = sub.recv().unwrap() {
-            *ordered &= s.t_host_ns > *last;
-            *last = s.t_host_ns;
-            *n += 1;
+            ordered &= s.t_host_ns > last;
+            last = s.t_host_ns;
+            n += 1;
+        }
+        while let Some(f) = cam.recv_sample().unwrap() {
+            frames_ok &= f.t_host_ns > last_frame
+                && (f.width, f.height) == (640, 480)
+                && f.flags == RgbdFrame::HAS_COLOR | RgbdFrame::HAS_DEPTH
+                && f.depth().iter().any(|&d| d > 0);
+            last_frame = f.t_host_ns;
+            n_frames += 1;
+        }
+        while let Some(c) = info.recv().unwrap() {
+            infos.push(c);
         }
     };
     while child.try_wait().unwrap().is_none() {
         sub.wait(Duration::from_millis(50)).unwrap();
-        drain(&mut n, &mut last, &mut ordered);
+        drain();
     }
-    drain(&mut n, &mut last, &mut ordered);
+    drain();
     let out = child.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
-    println!("bus replay: {n} IMU samples received; {err}");
+    println!(
+        "bus replay: {n} IMU samples, {n_frames} of {frames} camera frames, {} camera_info received; {err}",
+        infos.len()
+    );
     assert_eq!(n, imu, "{err}");
     assert!(ordered, "stamps in recorded order");
+    // the camera topic keeps 2 frames per subscriber: a slow reader may miss some
+    assert!(
+        n_frames as f64 >= 0.8 * frames,
+        "{n_frames} of {frames} frames"
+    );
+    assert!(
+        frames_ok,
+        "frames as recorded: 640×480, color + depth, in order"
+    );
+    let c = infos.last().expect("camera_info replayed");
+    assert!((c.width, c.height) == (640, 480) && c.fx > 100.0, "{c:?}");
+
+    // Into a live viwod without devices (`--bus-input`): its filter and SLAM threads run
+    // on the replayed samples and frames and publish as on the robot.
+    let ns2 = namespace("replay-live");
+    let mut live = Daemon::spawn(&["--bus-input", "--duration", "20"], &ns2);
+    assert!(
+        live.wait_for_line("viwod running", Duration::from_secs(10))
+            .is_some(),
+        "{:#?}",
+        live.lines()
+    );
+    let bus2 = Bus::open(&format!("hil-replay-live-{}", std::process::id()), &ns2).unwrap();
+    let odom = bus2.subscriber::<Odometry>().unwrap();
+    let vis = bus2.subscriber::<VisualPoseMsg>().unwrap();
+    let mut child = Command::new(bin("viwo"))
+        .args(["--namespace", &ns2, "replay", log, "--rate", "2"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (mut n_odom, mut n_vis) = (0u64, 0u64);
+    let mut count = || {
+        while odom.recv().unwrap().is_some() {
+            n_odom += 1;
+        }
+        while vis.recv().unwrap().is_some() {
+            n_vis += 1;
+        }
+    };
+    while child.try_wait().unwrap().is_none() {
+        odom.wait(Duration::from_millis(50)).unwrap();
+        count();
+    }
+    // the last frames still in the SLAM
+    std::thread::sleep(Duration::from_millis(500));
+    count();
+    assert!(child.wait().unwrap().success());
+    live.signal(libc::SIGTERM);
+    let (st, _) = live.wait_exit(Duration::from_secs(10)).unwrap();
+    assert!(st.success(), "{:#?}", live.lines());
+    println!("live viwod on the replay: {n_odom} odom_combined, {n_vis} visual_pose");
+    assert!(
+        n_odom as f64 >= 0.5 * imu as f64,
+        "{n_odom} outputs for {imu} IMU samples"
+    );
+    assert!(
+        n_vis as f64 >= 0.5 * frames,
+        "{n_vis} visual poses for {frames} frames"
+    );
 }
