@@ -100,6 +100,8 @@ pub struct Samples {
     pub wheel: Vec<(u64, WheelSample)>,
     /// The live filter's output (`/odom_combined`): (stamp ns, position, quaternion xyzw).
     pub odom: Vec<(u64, [f64; 3], [f64; 4])>,
+    /// The live SLAM's camera poses (`/viwo/visual_pose`): (stamp ns, position, xyzw).
+    pub visual: Vec<(u64, [f64; 3], [f64; 4])>,
     /// The simulator's truth of the IMU samples (`/viwo/sim_truth`): `T_world_base`.
     pub truth: Vec<(i64, nalgebra::Isometry3<f64>)>,
     /// The camera topics.
@@ -126,6 +128,10 @@ pub fn read_samples(path: &Path) -> Result<Samples> {
             },
             "/odom_combined" => match decode_odom_pose(m.data) {
                 Ok(v) => s.odom.push(v),
+                Err(_) => bad += 1,
+            },
+            "/viwo/visual_pose" => match ros::decode_visual_pose(m.data) {
+                Ok(v) => s.visual.push(v),
                 Err(_) => bad += 1,
             },
             "/viwo/sim_truth" => match ros::decode_truth(m.data) {
@@ -484,6 +490,7 @@ pub fn pipeline(path: &Path, args: &PipelineArgs) -> Result<()> {
             .map(|(_, v)| viwod::fusion_thread::wheel_input(v))
             .collect(),
         truth: s.truth,
+        live: s.visual,
         slam_out: args.slam_out.as_ref(),
         map: args.map.as_ref(),
     };

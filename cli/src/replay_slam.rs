@@ -196,10 +196,69 @@ pub struct SlamReplay<'a> {
     pub wheel: Vec<WheelTicks>,
     /// The simulator's base_link truth (IMU samples), if the log has it.
     pub truth: Vec<(i64, Isometry3<f64>)>,
+    /// The live SLAM's camera poses from the log (`/viwo/visual_pose`).
+    pub live: Vec<(u64, [f64; 3], [f64; 4])>,
     /// Write the SLAM's `T_map_base` per frame here (TUM).
     pub slam_out: Option<&'a PathBuf>,
     /// Save the map here (SQLite, as the daemon's map_db).
     pub map: Option<&'a PathBuf>,
+}
+
+impl SlamReplay<'_> {
+    /// The replayed SLAM's camera poses against the live run's at the frames both
+    /// tracked (the live SLAM saw every frame, the log may hold one in N; both maps
+    /// start at their first frame).
+    fn compare_live(
+        &self,
+        replayed: &[(i64, Isometry3<f64>)],
+        frames: &[offline::FrameLog],
+        t_base_cam: Isometry3<f64>,
+        out: &mut impl Write,
+    ) -> Result<()> {
+        let tracked: std::collections::HashSet<i64> = frames
+            .iter()
+            .filter(|f| f.status == viwo_slam::TrackingStatus::Tracking)
+            .map(|f| f.t_ns)
+            .collect();
+        let live: std::collections::HashMap<i64, ([f64; 3], [f64; 4])> = self
+            .live
+            .iter()
+            .map(|(t, p, q)| (*t as i64, (*p, *q)))
+            .collect();
+        let (mut n, mut sum2, mut max_dp, mut max_da) = (0usize, 0.0, 0.0f64, 0.0f64);
+        for (t, base) in replayed {
+            let Some((p, q)) = live.get(t) else { continue };
+            if !tracked.contains(t) {
+                continue;
+            }
+            let cam = base * t_base_cam;
+            let dp = (cam.translation.vector - Vector3::from(*p)).norm();
+            let lq =
+                UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[3], q[0], q[1], q[2]));
+            let da = cam.rotation.angle_to(&lq);
+            sum2 += dp * dp;
+            max_dp = max_dp.max(dp);
+            max_da = max_da.max(da);
+            n += 1;
+        }
+        if n == 0 {
+            writeln!(
+                out,
+                "vs the live SLAM: no frame tracked by both ({} live poses in the log)",
+                self.live.len()
+            )?;
+        } else {
+            writeln!(
+                out,
+                "vs the live SLAM: {n} frames tracked by both, position difference rms {:.4} m, \
+                 max {:.4} m, max rotation difference {:.3}°",
+                (sum2 / n as f64).sqrt(),
+                max_dp,
+                max_da.to_degrees()
+            )?;
+        }
+        Ok(())
+    }
 }
 
 /// The simulator truth of an IMU sample as `T_world_base`.
@@ -322,6 +381,9 @@ impl SlamReplay<'_> {
         }
         if let Some(m) = self.map {
             writeln!(out, "map: {} ({} keyframes)", m.display(), s.keyframes)?;
+        }
+        if !self.live.is_empty() {
+            self.compare_live(&r.slam_trajectory, &r.frames, t_base_cam, out)?;
         }
         if !self.truth.is_empty() {
             let gt = crate::slam_cmd::trajectory("sim truth", &self.truth);

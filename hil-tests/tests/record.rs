@@ -179,6 +179,7 @@ fn a_recording_is_read_by_python_mcap_with_the_published_counts_and_values() {
         "/camera/color/image_raw",
         "/camera/depth/image_raw",
         "/camera/color/camera_info",
+        "/viwo/visual_pose",
         "/viwo/sim_truth",
     ] {
         assert!(
@@ -432,6 +433,14 @@ fn a_recording_replays_through_the_filter_and_the_slam_and_onto_the_bus() {
     assert!(tracked >= 0.9 * frames, "tracked {tracked} of {frames}");
     let ape = number_after(&out, "truth: slam  rmse");
     assert!(ape > 0.0 && ape < 0.05, "APE {ape} m: {out}");
+    // The live run's SLAM poses are in the log: the replay (15 fps of the live 30)
+    // tracks the same way.
+    assert!(
+        number_after(&out, "vs the live SLAM:") >= 0.9 * frames,
+        "{out}"
+    );
+    let live_rms = number_after(&out, "position difference rms");
+    assert!(live_rms < 0.05, "replayed vs live SLAM {live_rms} m: {out}");
     let fused = number_after(&out, "truth: fused rmse");
     assert!(fused > 0.0 && fused < 0.05, "fused APE {fused} m: {out}");
     let rows = std::fs::read_to_string(&tum)

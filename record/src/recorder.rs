@@ -76,6 +76,11 @@ pub mod channels {
         topic: "/odom_combined",
         schema: ros::odometry_schema,
     };
+    /// The SLAM's camera pose in the map, as given to the filter.
+    pub const VISUAL_POSE: ChannelSpec = ChannelSpec {
+        topic: "/viwo/visual_pose",
+        schema: ros::pose_cov_stamped_schema,
+    };
     /// Simulator ground truth.
     pub const SIM_TRUTH: ChannelSpec = ChannelSpec {
         topic: "/viwo/sim_truth",
@@ -93,6 +98,7 @@ struct Subs {
     camera_info: Subscriber<CameraInfo>,
     truth: Subscriber<SimTruth>,
     odom: Subscriber<viwo_bus::Odometry>,
+    visual: Subscriber<viwo_bus::VisualPoseMsg>,
 }
 
 /// The recorder component.
@@ -146,6 +152,7 @@ impl Recorder {
             camera_info: bus.subscriber()?,
             truth: bus.subscriber()?,
             odom: bus.subscriber()?,
+            visual: bus.subscriber()?,
         };
         let now = clock.now_ns();
         Ok(Recorder {
@@ -237,6 +244,12 @@ impl Recorder {
             self.cdr.reset();
             ros::encode_odometry(&o, &mut self.cdr);
             self.put(&channels::ODOM, o.t_host_ns);
+            n += 1;
+        }
+        while let Some(v) = self.subs.visual.recv()? {
+            self.cdr.reset();
+            ros::encode_visual_pose(&v, &mut self.cdr);
+            self.put(&channels::VISUAL_POSE, v.t_host_ns);
             n += 1;
         }
         while let Some(t) = self.subs.truth.recv()? {

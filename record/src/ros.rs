@@ -103,6 +103,30 @@ pub fn image_schema() -> Schema {
     }
 }
 
+/// `geometry_msgs/msg/PoseWithCovarianceStamped`.
+pub fn pose_cov_stamped_schema() -> Schema {
+    Schema {
+        name: "geometry_msgs/msg/PoseWithCovarianceStamped",
+        text: schema(
+            "std_msgs/Header header\ngeometry_msgs/PoseWithCovariance pose\n",
+            &[
+                HEADER,
+                TIME,
+                (
+                    "geometry_msgs/PoseWithCovariance",
+                    "geometry_msgs/Pose pose\nfloat64[36] covariance\n",
+                ),
+                (
+                    "geometry_msgs/Pose",
+                    "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n",
+                ),
+                POINT,
+                QUATERNION,
+            ],
+        ),
+    }
+}
+
 /// `sensor_msgs/msg/CameraInfo`.
 pub fn camera_info_schema() -> Schema {
     Schema {
@@ -494,6 +518,24 @@ pub fn encode_camera_info(c: &CameraInfo, w: &mut CdrWriter) {
     w.u32(0).u32(0).u32(0).u32(0).u8(0);
 }
 
+/// The SLAM's pose of the camera optical frame in the map, `PoseWithCovarianceStamped`
+/// (frame `map`; covariance as the filter takes it: position in the map, rotation about
+/// the camera axes).
+pub fn encode_visual_pose(v: &viwo_bus::VisualPoseMsg, w: &mut CdrWriter) {
+    w.header(v.t_host_ns, viwo_core::tf::frames::MAP);
+    w.f64s(&v.position_m)
+        .f64s(&v.orientation_xyzw)
+        .f64s(&v.covariance);
+}
+
+/// Back from [`encode_visual_pose`]: (stamp ns, position, quaternion xyzw).
+pub fn decode_visual_pose(b: &[u8]) -> Result<(u64, [f64; 3], [f64; 4]), CdrError> {
+    let mut r = CdrReader::new(b)?;
+    let t = r.time()?;
+    r.string()?;
+    Ok((t, r.f64s()?, r.f64s()?))
+}
+
 /// `nav_msgs/Odometry` (odom → base_link).
 pub fn encode_odometry(o: &viwo_bus::Odometry, w: &mut CdrWriter) {
     w.header(o.t_host_ns, viwo_core::tf::frames::ODOM);
@@ -648,6 +690,19 @@ mod tests {
         let mut w = CdrWriter::new();
         encode_truth(&t, &mut w);
         assert_eq!(decode_truth(w.bytes()).unwrap(), t);
+
+        let v = viwo_bus::VisualPoseMsg {
+            t_host_ns: 9_000_000_001,
+            position_m: [0.5, -1.0, 0.25],
+            orientation_xyzw: [0.0, 0.0, 0.6, 0.8],
+            ..Default::default()
+        };
+        let mut w = CdrWriter::new();
+        encode_visual_pose(&v, &mut w);
+        assert_eq!(
+            decode_visual_pose(w.bytes()).unwrap(),
+            (v.t_host_ns, v.position_m, v.orientation_xyzw)
+        );
     }
 
     #[test]
