@@ -36,6 +36,14 @@ const QUATERNION: (&str, &str) = (
     "geometry_msgs/Quaternion",
     "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n",
 );
+const POSE: (&str, &str) = (
+    "geometry_msgs/Pose",
+    "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n",
+);
+const POSE_WITH_COVARIANCE: (&str, &str) = (
+    "geometry_msgs/PoseWithCovariance",
+    "geometry_msgs/Pose pose\nfloat64[36] covariance\n",
+);
 
 /// A ROS 2 message type: its name and `ros2msg` schema text.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -109,20 +117,7 @@ pub fn pose_cov_stamped_schema() -> Schema {
         name: "geometry_msgs/msg/PoseWithCovarianceStamped",
         text: schema(
             "std_msgs/Header header\ngeometry_msgs/PoseWithCovariance pose\n",
-            &[
-                HEADER,
-                TIME,
-                (
-                    "geometry_msgs/PoseWithCovariance",
-                    "geometry_msgs/Pose pose\nfloat64[36] covariance\n",
-                ),
-                (
-                    "geometry_msgs/Pose",
-                    "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n",
-                ),
-                POINT,
-                QUATERNION,
-            ],
+            &[HEADER, TIME, POSE_WITH_COVARIANCE, POSE, POINT, QUATERNION],
         ),
     }
 }
@@ -154,14 +149,8 @@ pub fn odometry_schema() -> Schema {
             &[
                 HEADER,
                 TIME,
-                (
-                    "geometry_msgs/PoseWithCovariance",
-                    "geometry_msgs/Pose pose\nfloat64[36] covariance\n",
-                ),
-                (
-                    "geometry_msgs/Pose",
-                    "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n",
-                ),
+                POSE_WITH_COVARIANCE,
+                POSE,
                 POINT,
                 QUATERNION,
                 (
