@@ -7,8 +7,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use viwo_bus::{
-    Bus, CameraInfo, ColorFormat, FixedName, ImuSample, MAX_IMAGE_HEIGHT, MAX_IMAGE_WIDTH,
-    RgbdFrame, WheelSample,
+    Bus, CameraInfo, ColorFormat, ImuSample, MAX_IMAGE_HEIGHT, MAX_IMAGE_WIDTH, RgbdFrame,
+    WheelSample,
 };
 use viwo_core::time::{Clock, MonotonicClock};
 use viwo_record::reader::LogFile;
@@ -109,8 +109,8 @@ pub struct Samples {
 }
 
 /// Reads the `/viwo/*` channels (every field of the bus samples) and `/odom_combined`.
-pub fn read_samples(path: &Path) -> Result<Samples> {
-    let log = LogFile::open(path)?;
+pub fn read_samples(log: &LogFile) -> Result<Samples> {
+    let path = log.path();
     let mut s = Samples::default();
     let mut bad = 0u64;
     let (mut first_ns, mut last_ns) = (u64::MAX, 0u64);
@@ -193,28 +193,26 @@ pub fn replay(
     if !(rate > 0.0 && rate.is_finite()) {
         bail!("--rate must be > 0, got {rate}");
     }
-    let s = read_samples(path)?;
-    if s.imu.is_empty() && s.wheel.is_empty() && s.camera.frames().is_empty() {
+    let log = LogFile::open(path)?;
+    let s = read_samples(&log)?;
+    let frames = s.camera.frames();
+    if s.imu.is_empty() && s.wheel.is_empty() && frames.is_empty() {
         bail!(
             "{}: no /viwo/imu, /viwo/wheel or camera messages to replay",
             path.display()
         );
     }
-    let log = LogFile::open(path)?;
     let bus = Bus::open(&format!("viwo-replay-{}", std::process::id()), ns)?;
     let imu_pub = bus.publisher::<ImuSample>()?;
     let wheel_pub = bus.publisher::<WheelSample>()?;
     let frame_pub = bus.publisher::<RgbdFrame>()?;
     let info_pub = bus.publisher::<CameraInfo>()?;
     // The camera's nominal rate, from the logged frames (camera_info does not log it).
-    let fps = {
-        let f = s.camera.frames();
-        match (f.first(), f.last()) {
-            (Some(a), Some(b)) if f.len() > 1 && b > a => {
-                ((f.len() - 1) as f64 / ((b - a) as f64 * 1e-9)) as f32
-            }
-            _ => 0.0,
+    let fps = match (frames.first(), frames.last()) {
+        (Some(a), Some(b)) if frames.len() > 1 && b > a => {
+            ((frames.len() - 1) as f64 / ((b - a) as f64 * 1e-9)) as f32
         }
+        _ => 0.0,
     };
     let clock = MonotonicClock::new();
     let mut pass = 0u64;
@@ -256,7 +254,7 @@ pub fn replay(
                 }
                 CAMERA_INFO_TOPIC => {
                     if let Ok(c) = ros::decode_camera_info(m.data()) {
-                        info_pub.publish(&camera_info(&c, fps))?;
+                        info_pub.publish(&CameraInfo { fps, ..c })?;
                     }
                 }
                 _ => {
@@ -304,28 +302,6 @@ pub fn replay(
     }
 }
 
-/// The bus camera_info of a logged one.
-fn camera_info(c: &ros::CameraInfoMsg, fps: f32) -> CameraInfo {
-    let mut distortion = [0.0; 5];
-    for (d, v) in distortion.iter_mut().zip(&c.distortion) {
-        *d = *v;
-    }
-    CameraInfo {
-        t_host_ns: c.t_ns,
-        width: c.width,
-        height: c.height,
-        fx: c.fx,
-        fy: c.fy,
-        cx: c.cx,
-        cy: c.cy,
-        distortion,
-        depth_scale_m: ros::DEPTH_UNIT_M as f32,
-        fps,
-        frame_id: FixedName::new(&c.frame_id),
-        ..Default::default()
-    }
-}
-
 /// Width and height of a logged frame whose color has `rgb` bytes and depth `depth`
 /// bytes: camera_info's, if they match it and fit a bus frame.
 fn frame_size(
@@ -361,7 +337,9 @@ pub struct PipelineArgs {
 /// ([`crate::replay_slam`]).
 pub fn pipeline(path: &Path, args: &PipelineArgs) -> Result<()> {
     use viwod::{Config, Mode};
-    let s = read_samples(path)?;
+    let log = LogFile::open(path)?;
+    let s = read_samples(&log)?;
+    let frames = s.camera.frames();
     if s.imu.is_empty() {
         bail!(
             "{}: no /viwo/imu messages: nothing for the filter to run on",
@@ -461,22 +439,24 @@ pub fn pipeline(path: &Path, args: &PipelineArgs) -> Result<()> {
             "vs the live run: {n} common stamps, max position difference {:.6} m, max rotation difference {:.6}°{}",
             max_dp,
             max_da.to_degrees(),
-            if s.camera.frames().is_empty() {
+            if frames.is_empty() {
                 ""
             } else {
                 " (the live filter also had the SLAM's poses; this replay of the filter alone has not)"
             }
         );
     }
-    let frames = s.camera.frames().len();
-    if frames == 0 || args.no_slam {
-        if frames > 0 {
-            println!("slam: {frames} RGB-D frames in the log, not replayed (--no-slam)");
+    if frames.is_empty() || args.no_slam {
+        if !frames.is_empty() {
+            println!(
+                "slam: {} RGB-D frames in the log, not replayed (--no-slam)",
+                frames.len()
+            );
         }
         return Ok(());
     }
     let replay = crate::replay_slam::SlamReplay {
-        path,
+        log: &log,
         cfg: &cfg,
         filter: filter_cfg,
         imu: s
@@ -494,5 +474,9 @@ pub fn pipeline(path: &Path, args: &PipelineArgs) -> Result<()> {
         slam_out: args.slam_out.as_ref(),
         map: args.map.as_ref(),
     };
-    replay.run(&s.camera, &mut std::io::stdout().lock())
+    replay.run(
+        s.camera.info.as_ref(),
+        frames,
+        &mut std::io::stdout().lock(),
+    )
 }

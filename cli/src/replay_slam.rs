@@ -10,9 +10,10 @@ use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use viwo_bus::CameraInfo;
 use viwo_core::time::{Clock, MonotonicClock};
 use viwo_fusion::{ImuInput, Mode, WheelTicks};
-use viwo_record::ros::{self, CameraInfoMsg};
+use viwo_record::ros;
 use viwo_record::{LogFile, Messages};
 use viwo_slam::offline::{self, FrameSource, OfflineOptions, SensorStreams};
 use viwo_slam::{Intrinsics, Slam, SlamError, SlamMode};
@@ -28,7 +29,7 @@ pub const CAMERA_INFO_TOPIC: &str = "/camera/color/camera_info";
 #[derive(Debug, Default)]
 pub struct CameraScan {
     /// The first camera_info.
-    pub info: Option<CameraInfoMsg>,
+    pub info: Option<CameraInfo>,
     /// Stamps of the color images, log order.
     pub color: Vec<u64>,
     /// Stamps of the depth images, log order.
@@ -185,7 +186,7 @@ impl FrameSource for LogFrames<'_> {
 /// The SLAM part of `viwo replay --pipeline`.
 pub struct SlamReplay<'a> {
     /// The log.
-    pub path: &'a Path,
+    pub log: &'a LogFile,
     /// The daemon configuration ([slam], [tf], [fusion]).
     pub cfg: &'a viwod::Config,
     /// The filter configuration the daemon would run.
@@ -270,35 +271,37 @@ pub fn truth_pose(t: &viwo_bus::SimTruth) -> Isometry3<f64> {
 }
 
 impl SlamReplay<'_> {
-    /// Runs the closed loop over `scan`'s frames and prints the summary.
-    pub fn run(&self, scan: &CameraScan, out: &mut impl Write) -> Result<()> {
-        let Some(info) = &scan.info else {
+    /// Runs the closed loop over the RGB-D frames at `stamps` ([`CameraScan::frames`])
+    /// with the camera `info` and prints the summary.
+    pub fn run(
+        &self,
+        info: Option<&CameraInfo>,
+        stamps: Vec<u64>,
+        out: &mut impl Write,
+    ) -> Result<()> {
+        let path = self.log.path();
+        let Some(info) = info else {
             bail!(
                 "{}: camera images but no {CAMERA_INFO_TOPIC}: the SLAM needs the intrinsics",
-                self.path.display()
+                path.display()
             );
         };
-        let stamps = scan.frames();
         if stamps.is_empty() {
             bail!(
                 "{}: no RGB-D frame (a color and a depth image with the same stamp)",
-                self.path.display()
+                path.display()
             );
         }
         if self.imu.is_empty() {
             bail!(
                 "{}: no /viwo/imu samples: the closed loop needs the IMU stream",
-                self.path.display()
+                path.display()
             );
         }
+        // The log's depth unit exactly (camera_info carries it as f32).
         let k = Intrinsics {
-            width: info.width,
-            height: info.height,
-            fx: info.fx,
-            fy: info.fy,
-            cx: info.cx,
-            cy: info.cy,
             depth_scale_m: ros::DEPTH_UNIT_M,
+            ..viwod::slam_thread::intrinsics_of(info)
         };
         let t_base_cam = self
             .cfg
@@ -321,10 +324,9 @@ impl SlamReplay<'_> {
         };
         let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
         let mut slam = Slam::new(slam_cfg, k, t_base_cam, Some(clock.clone()))?;
-        let log = LogFile::open(self.path)?;
         let mut frames = LogFrames {
-            msgs: log.messages()?,
-            path: self.path,
+            msgs: self.log.messages()?,
+            path,
             k,
             t_base_cam,
             stamps,
@@ -350,7 +352,7 @@ impl SlamReplay<'_> {
                 std::ops::ControlFlow::Continue(())
             },
         )
-        .with_context(|| format!("replaying the SLAM over {}", self.path.display()))?;
+        .with_context(|| format!("replaying the SLAM over {}", path.display()))?;
         bar.finish_and_clear();
         let wall = clock.secs_since(t0);
         if self.map.is_some() {

@@ -447,42 +447,22 @@ pub fn decode_image(b: &[u8]) -> Result<ImageView<'_>, CdrError> {
     })
 }
 
-/// The pinhole camera of a `sensor_msgs/CameraInfo` read back.
-#[derive(Debug, Clone, PartialEq)]
-pub struct CameraInfoMsg {
-    /// Header stamp, ns.
-    pub t_ns: u64,
-    /// Optical frame.
-    pub frame_id: String,
-    /// Width, px.
-    pub width: u32,
-    /// Height, px.
-    pub height: u32,
-    /// Focal lengths and principal point from K, px.
-    pub fx: f64,
-    /// See `fx`.
-    pub fy: f64,
-    /// See `fx`.
-    pub cx: f64,
-    /// See `fx`.
-    pub cy: f64,
-    /// Distortion coefficients (plumb_bob: k1 k2 p1 p2 k3).
-    pub distortion: Vec<f64>,
-}
-
-/// Back from `sensor_msgs/CameraInfo` (up to K; R, P and the ROI are not needed).
-pub fn decode_camera_info(b: &[u8]) -> Result<CameraInfoMsg, CdrError> {
+/// Back from `sensor_msgs/CameraInfo` (up to K; R, P and the ROI are not needed) as
+/// the bus message: depth in the log's unit ([`DEPTH_UNIT_M`]); `fps` is not logged (0).
+pub fn decode_camera_info(b: &[u8]) -> Result<CameraInfo, CdrError> {
     let mut r = CdrReader::new(b)?;
-    let t_ns = r.time()?;
-    let frame_id = r.string()?.to_string();
+    let t_host_ns = r.time()?;
+    let frame_id = viwo_bus::FixedName::new(r.string()?);
     let height = r.u32()?;
     let width = r.u32()?;
     let _model = r.string()?;
-    let distortion = r.f64_seq()?;
+    let mut distortion = [0.0; 5];
+    for (d, v) in distortion.iter_mut().zip(r.f64_seq()?) {
+        *d = v;
+    }
     let k: [f64; 9] = r.f64s()?;
-    Ok(CameraInfoMsg {
-        t_ns,
-        frame_id,
+    Ok(CameraInfo {
+        t_host_ns,
         width,
         height,
         fx: k[0],
@@ -490,6 +470,9 @@ pub fn decode_camera_info(b: &[u8]) -> Result<CameraInfoMsg, CdrError> {
         cx: k[2],
         cy: k[5],
         distortion,
+        depth_scale_m: DEPTH_UNIT_M as f32,
+        frame_id,
+        ..Default::default()
     })
 }
 
@@ -666,7 +649,8 @@ mod tests {
             (640, 480, 615.0, 616.5, 319.5, 239.25)
         );
         assert_eq!(back.distortion, ci.distortion);
-        assert_eq!(back.frame_id, "camera_color_optical_frame");
+        assert_eq!(back.frame_id.as_str(), "camera_color_optical_frame");
+        assert_eq!((back.t_host_ns, back.depth_scale_m), (42, 0.001));
 
         let t = SimTruth {
             t_true_ns: 7,
