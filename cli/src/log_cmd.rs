@@ -126,7 +126,7 @@ pub fn read_samples(log: &LogFile) -> Result<Samples> {
                 Ok(v) => s.wheel.push((m.log_time_ns, v)),
                 Err(_) => bad += 1,
             },
-            "/odom_combined" => match decode_odom_pose(m.data) {
+            "/odom_combined" => match ros::decode_odometry_pose(m.data) {
                 Ok(v) => s.odom.push(v),
                 Err(_) => bad += 1,
             },
@@ -167,14 +167,6 @@ pub fn read_samples(log: &LogFile) -> Result<Samples> {
         );
     }
     Ok(s)
-}
-
-fn decode_odom_pose(b: &[u8]) -> Result<(u64, [f64; 3], [f64; 4]), viwo_record::cdr::CdrError> {
-    let mut r = viwo_record::cdr::CdrReader::new(b)?;
-    let t = r.time()?;
-    r.string()?;
-    r.string()?;
-    Ok((t, r.f64s()?, r.f64s()?))
 }
 
 /// `viwo replay FILE`: publishes what the log's sensors published — IMU and wheel

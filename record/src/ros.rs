@@ -520,6 +520,15 @@ pub fn encode_odometry(o: &viwo_bus::Odometry, w: &mut CdrWriter) {
         .f64s(&o.twist_covariance);
 }
 
+/// The pose of an [`encode_odometry`] message: (stamp ns, position, quaternion xyzw).
+pub fn decode_odometry_pose(b: &[u8]) -> Result<(u64, [f64; 3], [f64; 4]), CdrError> {
+    let mut r = CdrReader::new(b)?;
+    let t = r.time()?;
+    r.string()?;
+    r.string()?;
+    Ok((t, r.f64s()?, r.f64s()?))
+}
+
 /// `diagnostic_msgs/DiagnosticArray` with one status for a device.
 pub fn encode_health(h: &DeviceHealth, w: &mut CdrWriter) {
     let state = h.link_state();
@@ -675,6 +684,18 @@ mod tests {
         assert_eq!(
             decode_visual_pose(w.bytes()).unwrap(),
             (v.t_host_ns, v.position_m, v.orientation_xyzw)
+        );
+        let o = viwo_bus::Odometry {
+            t_host_ns: 9_000_000_002,
+            position_m: [1.5, 2.0, 0.0],
+            orientation_xyzw: [0.0, 0.0, 0.8, 0.6],
+            ..Default::default()
+        };
+        let mut w = CdrWriter::new();
+        encode_odometry(&o, &mut w);
+        assert_eq!(
+            decode_odometry_pose(w.bytes()).unwrap(),
+            (o.t_host_ns, o.position_m, o.orientation_xyzw)
         );
     }
 
