@@ -682,6 +682,51 @@ impl Serialize for RgbdFrame {
     }
 }
 
+/// How [`CameraInfo::distortion`] maps the image (ROS `distortion_model` names).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u32)]
+pub enum DistortionModel {
+    /// Rectified: the coefficients are unused.
+    None = 0,
+    /// Brown–Conrady as OpenCV/ROS (`plumb_bob`): ideal → observed.
+    #[default]
+    PlumbBob = 1,
+    /// librealsense's inverse Brown–Conrady (`inverse_brown_conrady`): observed → ideal.
+    InverseBrownConrady = 2,
+}
+
+impl DistortionModel {
+    /// The model of a [`CameraInfo::distortion_model`] value (`None` for an unknown one).
+    pub fn from_u32(v: u32) -> Option<DistortionModel> {
+        match v {
+            0 => Some(DistortionModel::None),
+            1 => Some(DistortionModel::PlumbBob),
+            2 => Some(DistortionModel::InverseBrownConrady),
+            _ => None,
+        }
+    }
+
+    /// The ROS `sensor_msgs/CameraInfo.distortion_model` name (`plumb_bob` with zero
+    /// coefficients for none, as ROS camera drivers publish a rectified stream).
+    pub fn ros_name(self) -> &'static str {
+        match self {
+            DistortionModel::None | DistortionModel::PlumbBob => "plumb_bob",
+            DistortionModel::InverseBrownConrady => "inverse_brown_conrady",
+        }
+    }
+
+    /// From a ROS name.
+    pub fn from_ros_name(name: &str) -> Option<DistortionModel> {
+        match name {
+            "" | "none" => Some(DistortionModel::None),
+            "plumb_bob" | "brown_conrady" => Some(DistortionModel::PlumbBob),
+            "inverse_brown_conrady" => Some(DistortionModel::InverseBrownConrady),
+            _ => None,
+        }
+    }
+}
+
 /// Pinhole intrinsics of the (depth-aligned) color camera and the depth scale.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
 #[repr(C)]
@@ -701,8 +746,11 @@ pub struct CameraInfo {
     pub cx: f64,
     /// Principal point y, px.
     pub cy: f64,
-    /// Brown-Conrady distortion k1, k2, p1, p2, k3 (0 for the aligned D435 stream).
+    /// Distortion coefficients k1, k2, p1, p2, k3 of [`CameraInfo::distortion_model`]
+    /// (all 0 for a rectified stream).
     pub distortion: [f64; 5],
+    /// [`DistortionModel`] as u32 (0 = none: a plain number keeps all-zero bytes valid).
+    pub distortion_model: u32,
     /// Metres per depth unit.
     pub depth_scale_m: f32,
     /// Nominal frame rate, Hz.

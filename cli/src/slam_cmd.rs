@@ -20,17 +20,24 @@ use viwo_eval::Trajectory;
 use viwo_eval::metrics::PoseErrorResult;
 use viwo_fusion::config::Extrinsic;
 use viwo_fusion::{FusionConfig, Mode, WheelTicks};
-use viwo_slam::dataset::Dataset;
+use viwo_slam::dataset::{CameraPreset, Dataset};
 use viwo_slam::offline::{self, OfflineOptions, OfflineRun, SensorStreams};
 use viwo_slam::{Slam, SlamConfig, SlamMode, TrackingStatus};
 
 /// Arguments of `viwo eval slam`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct EvalSlamArgs {
-    /// The dataset directory (`viwo sim generate --out DIR`): dataset.toml,
-    /// associations.txt, rgb/, depth/, imu.csv, wheels.csv, groundtruth.txt.
+    /// The dataset directory: one written by `viwo sim generate --out DIR` (dataset.toml,
+    /// associations.txt, rgb/, depth/, imu.csv, wheels.csv, groundtruth.txt), or a TUM
+    /// RGB-D sequence as published (rgb.txt, depth.txt, groundtruth.txt; give --camera).
     #[arg(long, value_name = "DIR")]
     pub dataset: PathBuf,
+    /// The camera of a TUM-layout dataset: tum-fr1, tum-fr2, tum-fr3 (TUM's published
+    /// calibration, distortion and depth scale of each Kinect) or FILE.toml with a
+    /// [camera] table (width, height, fx, fy, cx, cy, depth_scale in units per metre,
+    /// distortion_model, distortion = [k1, k2, p1, p2, k3]).
+    #[arg(long, value_name = "PRESET|FILE.toml")]
+    pub camera: Option<CameraPreset>,
     /// What the filter fuses with the SLAM poses: vo (constant velocity), vo+wheel (wheel
     /// odometry drives the prediction: the paper's RTAB-Map baseline) or viwo.
     #[arg(long, default_value = "viwo", value_parser = parse_mode)]
@@ -231,12 +238,25 @@ pub fn run(args: &EvalSlamArgs) -> Result<ExitCode> {
     if !dir.is_dir() {
         bail!("dataset {} is not a directory", dir.display());
     }
-    let mut ds = Dataset::open(dir)?;
+    let tum = Dataset::is_tum_layout(dir) && !dir.join("dataset.toml").is_file();
+    let mut ds = match (&args.camera, tum) {
+        (Some(cam), _) if Dataset::is_tum_layout(dir) => Dataset::open_tum(dir, cam)?,
+        (Some(_), _) => bail!(
+            "dataset {}: --camera is for a TUM RGB-D layout (rgb.txt and depth.txt), which \
+             this folder does not have",
+            dir.display()
+        ),
+        (None, true) => bail!(
+            "dataset {} is laid out as TUM RGB-D (rgb.txt, depth.txt): give its camera with \
+             --camera tum-fr1|tum-fr2|tum-fr3|FILE.toml",
+            dir.display()
+        ),
+        (None, false) => Dataset::open(dir)?,
+    };
+    let tum = args.camera.is_some();
+    let list_name = if tum { "rgb.txt" } else { "associations.txt" };
     if ds.frames.is_empty() {
-        bail!(
-            "dataset {}: no frames listed",
-            ds.file("associations.txt").display()
-        );
+        bail!("dataset {}: no frames listed", ds.file(list_name).display());
     }
     // Every image is there before a run of minutes stops at the first missing one.
     let missing: Vec<&Path> = ds
@@ -250,22 +270,26 @@ pub fn run(args: &EvalSlamArgs) -> Result<ExitCode> {
             "dataset {}: {} image(s) listed in {} are missing, the first {}",
             dir.display(),
             missing.len(),
-            ds.file("associations.txt").display(),
+            ds.file(list_name).display(),
             first.display()
         );
     }
     let imu_path = ds.file("imu.csv");
-    if !imu_path.is_file() {
+    let mode = args.mode;
+    let imu = if imu_path.is_file() {
+        crate::fusion_cmd::read_imu(&imu_path)
+            .with_context(|| format!("reading {}", imu_path.display()))?
+    } else if mode == Mode::Vo {
+        // The camera alone: the SLAM's own motion model is the guess.
+        Vec::new()
+    } else {
         bail!(
-            "dataset {}: missing; the closed loop needs the IMU stream in every mode (in \
-             vo mode it only clocks the filter)",
+            "dataset {}: missing; mode {mode} fuses the IMU (use --mode vo for the camera \
+             alone)",
             imu_path.display()
         );
-    }
-    let imu = crate::fusion_cmd::read_imu(&imu_path)
-        .with_context(|| format!("reading {}", imu_path.display()))?;
+    };
     let wheel_path = ds.file("wheels.csv");
-    let mode = args.mode;
     let wheel = if wheel_path.is_file() {
         read_wheels(&wheel_path)?
     } else {
@@ -461,12 +485,14 @@ fn summary(
     )?;
     writeln!(
         out,
-        "frames: {}, tracked {} ({:.1} %), lost {}, relocalizations {}",
+        "frames: {}, tracked {} ({:.1} %), lost {}, relocalizations {}, recovered by \
+         descriptor matching {}",
         s.frames,
         s.tracked,
         pct(s.tracked),
         s.lost,
-        s.relocalizations
+        s.relocalizations,
+        s.recoveries
     )?;
     writeln!(
         out,
@@ -512,7 +538,22 @@ fn summary(
             // The keyframes are the saved map's, from another run.
             continue;
         }
-        match ape(gt, &trajectory(name, traj)) {
+        let res = if args.camera.is_some() {
+            // TUM's evaluate_ate.py pairs stamps up to 20 ms apart (colour and depth,
+            // hence estimate and ground truth, are up to that far apart).
+            viwo_eval::metrics::evaluate_ape_translation_se3_or_origin_sync(
+                gt,
+                &trajectory(name, traj),
+                &viwo_eval::metrics::SyncOptions {
+                    max_diff: 0.02,
+                    offset: 0.0,
+                },
+            )
+            .map_err(anyhow::Error::from)
+        } else {
+            ape(gt, &trajectory(name, traj))
+        };
+        match res {
             Ok((a, how)) => writeln!(
                 out,
                 "  {name:<10} rmse {:.4}  mean {:.4}  median {:.4}  max {:.4}  ({} pairs, {how} aligned)",

@@ -90,6 +90,7 @@ impl<'a> SimCamera<'a> {
             cx: k.cx,
             cy: k.cy,
             distortion: [0.0; 5],
+            distortion_model: viwo_bus::DistortionModel::None as u32,
             depth_scale_m: 0.001,
             fps: self.cfg.fps as f32,
             frame_id: FixedName::new(viwo_core::tf::frames::CAMERA_COLOR_OPTICAL_FRAME),

@@ -14,13 +14,15 @@ use std::time::Duration;
 
 use nalgebra::{Isometry3, Matrix6, Quaternion, Translation3, UnitQuaternion};
 use viwo_bus::{
-    Bus, BusError, CameraInfo, DynamicTransform, Odometry, Publisher, RgbdFrame, Subscriber,
-    VisualPoseMsg,
+    Bus, BusError, CameraInfo, DistortionModel, DynamicTransform, Odometry, Publisher, RgbdFrame,
+    Subscriber, VisualPoseMsg,
 };
 use viwo_core::component::{Component, Progress};
 use viwo_core::tf::frames;
 use viwo_core::time::Clock;
-use viwo_slam::{FrameResult, Intrinsics, RgbdView, Slam, SlamConfig, SlamError, TrackingStatus};
+use viwo_slam::{
+    Distortion, FrameResult, Intrinsics, RgbdView, Slam, SlamConfig, SlamError, TrackingStatus,
+};
 
 use crate::tf::transform_msg;
 
@@ -50,9 +52,24 @@ pub fn odom_pose(o: &Odometry) -> Isometry3<f64> {
     )
 }
 
-/// The SLAM's intrinsics from the camera's.
-pub fn intrinsics_of(c: &CameraInfo) -> Intrinsics {
-    Intrinsics {
+/// The SLAM's intrinsics from the camera's (its lens model included); an error names a
+/// distortion model the SLAM does not handle.
+pub fn intrinsics_of(c: &CameraInfo) -> Result<Intrinsics, SlamError> {
+    let distortion = match DistortionModel::from_u32(c.distortion_model) {
+        Some(DistortionModel::None) => Distortion::None,
+        Some(DistortionModel::PlumbBob) => Distortion::PlumbBob(c.distortion),
+        Some(DistortionModel::InverseBrownConrady) => Distortion::InverseBrownConrady(c.distortion),
+        None => {
+            return Err(SlamError::Camera(format!(
+                "camera_info of {} has distortion model {} (coefficients {:?}), which the \
+                 SLAM does not handle (plumb_bob or inverse_brown_conrady)",
+                c.device.as_str(),
+                c.distortion_model,
+                c.distortion
+            )));
+        }
+    };
+    Ok(Intrinsics {
         width: c.width,
         height: c.height,
         fx: c.fx,
@@ -60,7 +77,8 @@ pub fn intrinsics_of(c: &CameraInfo) -> Intrinsics {
         cx: c.cx,
         cy: c.cy,
         depth_scale_m: f64::from(c.depth_scale_m),
-    }
+        distortion,
+    })
 }
 
 /// The bus message for a tracked frame (`None` unless the SLAM tracked it: lost frames
@@ -214,7 +232,14 @@ impl SlamThread {
         let Some(info) = newest else {
             return Ok(());
         };
-        let k = intrinsics_of(&info);
+        let k = match intrinsics_of(&info) {
+            Ok(k) => k,
+            Err(e) => {
+                // Wait for a camera_info the SLAM can use; the rest of the daemon runs on.
+                tracing::error!(error = %e, "camera_info refused; the SLAM waits for a usable one");
+                return Ok(());
+            }
+        };
         if let Some(s) = &self.slam {
             if *s.intrinsics() != k {
                 tracing::warn!(

@@ -480,12 +480,23 @@ pub fn evaluate_ape_translation_se3_or_origin(
     reference: &Trajectory,
     estimate: &Trajectory,
 ) -> Result<(PoseErrorResult, &'static str), EvalError> {
+    evaluate_ape_translation_se3_or_origin_sync(reference, estimate, &SyncOptions::default())
+}
+
+/// [`evaluate_ape_translation_se3_or_origin`] with the stamp association given (TUM
+/// RGB-D's own `evaluate_ate.py` pairs stamps up to 20 ms apart: its colour and depth
+/// images, and so an estimate and the ground truth, are that far apart).
+pub fn evaluate_ape_translation_se3_or_origin_sync(
+    reference: &Trajectory,
+    estimate: &Trajectory,
+    sync: &SyncOptions,
+) -> Result<(PoseErrorResult, &'static str), EvalError> {
     let run = |align: AlignOptions| {
         evaluate_ape(
             reference,
             estimate,
             PoseRelation::TranslationPart,
-            &SyncOptions::default(),
+            sync,
             &align,
         )
     };

@@ -455,11 +455,19 @@ pub fn decode_camera_info(b: &[u8]) -> Result<CameraInfo, CdrError> {
     let frame_id = viwo_bus::FixedName::new(r.string()?);
     let height = r.u32()?;
     let width = r.u32()?;
-    let _model = r.string()?;
+    let model = r.string()?;
     let mut distortion = [0.0; 5];
     for (d, v) in distortion.iter_mut().zip(r.f64_seq()?) {
         *d = v;
     }
+    // A model the bus has no number for (equidistant, rational_polynomial) with
+    // coefficients stays unknown (u32::MAX): the SLAM refuses it rather than treating
+    // the lens as pinhole.
+    let distortion_model = match viwo_bus::DistortionModel::from_ros_name(model) {
+        Some(m) => m as u32,
+        None if distortion.iter().all(|c| *c == 0.0) => viwo_bus::DistortionModel::None as u32,
+        None => u32::MAX,
+    };
     let k: [f64; 9] = r.f64s()?;
     Ok(CameraInfo {
         t_host_ns,
@@ -470,6 +478,7 @@ pub fn decode_camera_info(b: &[u8]) -> Result<CameraInfo, CdrError> {
         cx: k[2],
         cy: k[5],
         distortion,
+        distortion_model,
         depth_scale_m: DEPTH_UNIT_M as f32,
         frame_id,
         ..Default::default()
@@ -479,7 +488,9 @@ pub fn decode_camera_info(b: &[u8]) -> Result<CameraInfo, CdrError> {
 /// `sensor_msgs/CameraInfo`.
 pub fn encode_camera_info(c: &CameraInfo, w: &mut CdrWriter) {
     w.header(c.t_host_ns, c.frame_id.as_str());
-    w.u32(c.height).u32(c.width).string("plumb_bob");
+    let model = viwo_bus::DistortionModel::from_u32(c.distortion_model)
+        .unwrap_or(viwo_bus::DistortionModel::None);
+    w.u32(c.height).u32(c.width).string(model.ros_name());
     w.seq_len(5).f64s(&c.distortion);
     w.f64s(&[c.fx, 0.0, c.cx, 0.0, c.fy, c.cy, 0.0, 0.0, 1.0]);
     w.f64s(&[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
@@ -647,6 +658,7 @@ mod tests {
             cx: 319.5,
             cy: 239.25,
             distortion: [0.1, -0.2, 0.0, 0.0, 0.05],
+            distortion_model: viwo_bus::DistortionModel::InverseBrownConrady as u32,
             frame_id: viwo_bus::FixedName::new("camera_color_optical_frame"),
             ..Default::default()
         };
@@ -658,6 +670,7 @@ mod tests {
             (640, 480, 615.0, 616.5, 319.5, 239.25)
         );
         assert_eq!(back.distortion, ci.distortion);
+        assert_eq!(back.distortion_model, ci.distortion_model);
         assert_eq!(back.frame_id.as_str(), "camera_color_optical_frame");
         assert_eq!((back.t_host_ns, back.depth_scale_m), (42, 0.001));
 

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Isometry3, Matrix6, Quaternion, Translation3, UnitQuaternion};
 use rusqlite::{Connection, OpenFlags, OptionalExtension, params};
 
-use crate::camera::Intrinsics;
+use crate::camera::{Distortion, Intrinsics};
 use crate::error::SlamError;
 use crate::features::{Descriptor, Keypoint};
 use crate::graph::{Edge, EdgeKind};
@@ -372,6 +372,24 @@ impl MapDb {
                 k.width, k.height, k.fx, k.fy, k.cx, k.cy, k.depth_scale_m
             ),
         )?;
+        // Its own key: maps written before distortion was modelled stay readable.
+        let c = k.distortion.coefficients();
+        self.set_meta(
+            "distortion",
+            &format!(
+                "{} {} {} {} {} {}",
+                if k.distortion.is_none() {
+                    "none"
+                } else {
+                    k.distortion.ros_name()
+                },
+                c[0],
+                c[1],
+                c[2],
+                c[3],
+                c[4]
+            ),
+        )?;
         let v = t_base_cam.translation.vector;
         let q = t_base_cam.rotation.quaternion();
         self.set_meta(
@@ -408,6 +426,17 @@ impl MapDb {
             cx: kv[4],
             cy: kv[5],
             depth_scale_m: kv[6],
+            distortion: match self.meta("distortion")? {
+                None => Distortion::None,
+                Some(d) => {
+                    let mut it = d.split_whitespace();
+                    let model = it.next().unwrap_or("none");
+                    let c: Vec<f64> = it.filter_map(|s| s.parse().ok()).collect();
+                    let c: [f64; 5] = c.try_into().map_err(|_| bad())?;
+                    Distortion::from_ros(if model == "none" { "" } else { model }, c)
+                        .ok_or_else(bad)?
+                }
+            },
         };
         let q = UnitQuaternion::from_quaternion(Quaternion::new(tv[6], tv[3], tv[4], tv[5]));
         Ok(Some((

@@ -44,6 +44,11 @@ pub struct FeatureConfig {
     pub fast_threshold_low: u8,
     /// Side of the grid cells the keypoints are spread over, px (default 32).
     pub cell_px: usize,
+    /// Steer the descriptor by the keypoint's orientation (intensity centroid, ORB's
+    /// rBRIEF without the learned pairs; default false). Upright descriptors match a
+    /// camera that never rolls slightly better; a hand-held camera, or a robot on a
+    /// ramp or a bumpy floor, rolls.
+    pub steered: bool,
 }
 
 impl Default for FeatureConfig {
@@ -53,6 +58,7 @@ impl Default for FeatureConfig {
             fast_threshold: 20,
             fast_threshold_low: 7,
             cell_px: 32,
+            steered: false,
         }
     }
 }
@@ -121,20 +127,46 @@ pub struct Extractor {
     score: Vec<u16>,
     cand: Vec<(u32, u16)>,
     pattern: Vec<(isize, isize)>,
+    /// The pattern rotated to each of [`ORIENTATION_BINS`] orientations (steered).
+    rotated: Vec<Vec<(isize, isize)>>,
+    /// Half-widths of the orientation patch's rows (a disc of radius [`PATCH_RADIUS`]).
+    disc: [usize; PATCH_RADIUS + 1],
 }
+
+/// Orientation bins of the steered descriptor (ORB uses 30; 32 keeps the bins binary).
+pub const ORIENTATION_BINS: usize = 32;
+/// Radius of the patch whose intensity centroid gives a keypoint's orientation, px.
+const PATCH_RADIUS: usize = 15;
 
 impl Extractor {
     /// An extractor for `width` × `height` images.
     pub fn new(cfg: FeatureConfig, width: usize, height: usize) -> Extractor {
         let n = width * height;
-        let pat = pattern()
-            .iter()
-            .map(|p| {
-                let a = p[1] as isize * width as isize + p[0] as isize;
-                let b = p[3] as isize * width as isize + p[2] as isize;
-                (a, b)
-            })
+        let base = pattern();
+        let offsets = |angle: f64| -> Vec<(isize, isize)> {
+            let (sn, cs) = angle.sin_cos();
+            // Rotated offsets stay within the border (smoothing is already done on the
+            // whole image, so only the pixel itself must exist).
+            let lim = (BORDER - 1) as f64;
+            let rot = |x: i8, y: i8| -> isize {
+                let (x, y) = (f64::from(x), f64::from(y));
+                let rx = (cs * x - sn * y).round().clamp(-lim, lim) as isize;
+                let ry = (sn * x + cs * y).round().clamp(-lim, lim) as isize;
+                ry * width as isize + rx
+            };
+            base.iter()
+                .map(|p| (rot(p[0], p[1]), rot(p[2], p[3])))
+                .collect()
+        };
+        let pat = offsets(0.0);
+        let rotated = (0..ORIENTATION_BINS)
+            .map(|b| offsets(b as f64 * std::f64::consts::TAU / ORIENTATION_BINS as f64))
             .collect();
+        let mut disc = [0usize; PATCH_RADIUS + 1];
+        for (dy, d) in disc.iter_mut().enumerate() {
+            let r = PATCH_RADIUS as f64 + 0.5;
+            *d = (r * r - (dy * dy) as f64).max(0.0).sqrt().floor() as usize;
+        }
         Extractor {
             cfg,
             width,
@@ -145,6 +177,8 @@ impl Extractor {
             score: vec![0; n],
             cand: Vec::with_capacity(8192),
             pattern: pat,
+            rotated,
+            disc,
         }
     }
 
@@ -180,7 +214,13 @@ impl Extractor {
         self.detect(kps);
         descs.reserve(kps.len());
         for k in kps.iter() {
-            descs.push(self.describe(k.x as usize, k.y as usize));
+            let (x, y) = (k.x as usize, k.y as usize);
+            let pattern = if self.cfg.steered {
+                &self.rotated[self.orientation_bin(x, y)]
+            } else {
+                &self.pattern
+            };
+            descs.push(self.describe(x, y, pattern));
         }
     }
 
@@ -227,17 +267,16 @@ impl Extractor {
                 let p = i16::from(g[i]);
                 let t = i16::from(lo);
                 let px = |k: usize| i16::from(g[(i as isize + offs[k]) as usize]);
-                // Any arc of 9 of the 16 contains two of the four compass pixels.
+                // Any arc of 9 of the 16 spans 8 steps, so it holds two compass pixels
+                // that are neighbours on the circle (0 and 4, 4 and 8, …): a cheap
+                // test that rejects most pixels of a noisy real image.
                 let (a, b, c, d) = (px(0), px(4), px(8), px(12));
-                let bright = u8::from(a > p + t)
-                    + u8::from(b > p + t)
-                    + u8::from(c > p + t)
-                    + u8::from(d > p + t);
-                let dark = u8::from(a < p - t)
-                    + u8::from(b < p - t)
-                    + u8::from(c < p - t)
-                    + u8::from(d < p - t);
-                if bright < 2 && dark < 2 {
+                let (hi_t, lo_t) = (p + t, p - t);
+                let (ba, bb, bc, bd) = (a > hi_t, b > hi_t, c > hi_t, d > hi_t);
+                let (da, db, dc, dd) = (a < lo_t, b < lo_t, c < lo_t, d < lo_t);
+                if !((ba && bb) || (bb && bc) || (bc && bd) || (bd && ba))
+                    && !((da && db) || (db && dc) || (dc && dd) || (dd && da))
+                {
                     continue;
                 }
                 let mut mb: u32 = 0;
@@ -352,11 +391,38 @@ impl Extractor {
         }
     }
 
-    fn describe(&self, x: usize, y: usize) -> Descriptor {
+    /// The orientation bin of the intensity centroid of the disc around (x, y) (Rosin's
+    /// measure, as ORB).
+    fn orientation_bin(&self, x: usize, y: usize) -> usize {
+        let w = self.width;
+        let g = &self.gray;
+        let (mut m10, mut m01) = (0i64, 0i64);
+        for (dy, &half) in self.disc.iter().enumerate() {
+            let dy_i = dy as i64;
+            for dx in 0..=2 * half {
+                let xx = x + dx - half;
+                let dx_i = dx as i64 - half as i64;
+                let lo = i64::from(g[(y - dy) * w + xx]);
+                if dy == 0 {
+                    m10 += dx_i * lo;
+                    continue;
+                }
+                let hi = i64::from(g[(y + dy) * w + xx]);
+                m10 += dx_i * (lo + hi);
+                m01 += dy_i * (hi - lo);
+            }
+        }
+        let a = (m01 as f64)
+            .atan2(m10 as f64)
+            .rem_euclid(std::f64::consts::TAU);
+        ((a / std::f64::consts::TAU * ORIENTATION_BINS as f64).round() as usize) % ORIENTATION_BINS
+    }
+
+    fn describe(&self, x: usize, y: usize, pattern: &[(isize, isize)]) -> Descriptor {
         let c = (y * self.width + x) as isize;
         let s = &self.smooth;
         let mut d = [0u64; 4];
-        for (k, &(a, b)) in self.pattern.iter().enumerate() {
+        for (k, &(a, b)) in pattern.iter().enumerate() {
             let va = s[(c + a) as usize];
             let vb = s[(c + b) as usize];
             if va < vb {

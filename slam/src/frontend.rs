@@ -55,6 +55,9 @@ pub struct TrackerConfig {
     pub min_rotation_sigma_deg: f64,
     /// Keyframes whose points make the local map (default 6).
     pub local_map_keyframes: usize,
+    /// Older keyframes near the pose (within 2 m and 50°) added to the local map while
+    /// mapping (default 2): the views the camera returns to anchor it.
+    pub local_map_near_keyframes: usize,
     /// New keyframe after this much translation, m (default 0.25).
     pub keyframe_distance_m: f64,
     /// New keyframe after this much rotation, deg (default 12).
@@ -90,6 +93,7 @@ impl Default for TrackerConfig {
             min_position_sigma_m: 0.004,
             min_rotation_sigma_deg: 0.15,
             local_map_keyframes: 6,
+            local_map_near_keyframes: 2,
             keyframe_distance_m: 0.25,
             keyframe_angle_deg: 12.0,
             keyframe_inlier_ratio: 0.55,
@@ -417,6 +421,8 @@ pub struct Tracker {
     best: Vec<(u32, u32)>,
     rng: Lcg,
     gate: Option<Gate>,
+    /// Ideal pinhole pixel of every image pixel (`None` for a rectified camera).
+    undistort: Option<Vec<[f32; 2]>>,
 }
 
 /// A prior on the tracked pose: solutions farther than `max_m` / `max_rad` from
@@ -450,6 +456,7 @@ impl Tracker {
             best: Vec::new(),
             rng: Lcg::new(7),
             gate: None,
+            undistort: k.undistortion_map(),
         }
     }
 
@@ -471,6 +478,11 @@ impl Tracker {
     /// Grey image of the current frame.
     pub fn gray(&self) -> &[u8] {
         self.extractor.gray()
+    }
+
+    /// Ideal pinhole pixel of every image pixel, row-major (`None` without distortion).
+    pub fn undistortion_map(&self) -> Option<&[[f32; 2]]> {
+        self.undistort.as_deref()
     }
 
     /// The local map.
@@ -520,12 +532,26 @@ impl Tracker {
             }
             f.depth_m.push(z);
         }
+        // From here on keypoints are ideal pinhole pixels (depth was read above where
+        // the corner is in the delivered image).
+        if let Some(map) = &self.undistort {
+            for kp in &mut f.keypoints {
+                let [u, v] = map[kp.y as usize * w + kp.x as usize];
+                kp.x = u;
+                kp.y = v;
+            }
+        }
         // Keypoint grid (CSR) for radius searches.
         let (gx, gy) = (w.div_ceil(GRID), h.div_ceil(GRID));
+        let cell_of = |kp: &Keypoint| {
+            let cx = (kp.x.max(0.0) as usize / GRID).min(gx - 1);
+            let cy = (kp.y.max(0.0) as usize / GRID).min(gy - 1);
+            cy * gx + cx
+        };
         self.cell_start.clear();
         self.cell_start.resize(gx * gy + 1, 0);
         for kp in &f.keypoints {
-            let c = (kp.y as usize / GRID) * gx + kp.x as usize / GRID;
+            let c = cell_of(kp);
             self.cell_start[c + 1] += 1;
         }
         for i in 0..gx * gy {
@@ -535,7 +561,7 @@ impl Tracker {
         self.cells.resize(f.keypoints.len(), 0);
         let mut fill: Vec<u32> = self.cell_start[..gx * gy].to_vec();
         for (i, kp) in f.keypoints.iter().enumerate() {
-            let c = (kp.y as usize / GRID) * gx + kp.x as usize / GRID;
+            let c = cell_of(kp);
             self.cells[fill[c] as usize] = i as u32;
             fill[c] += 1;
         }

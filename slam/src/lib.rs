@@ -37,7 +37,7 @@ pub mod dataset;
 #[cfg(feature = "offline")]
 pub mod offline;
 
-pub use camera::{Intrinsics, RgbdView};
+pub use camera::{Distortion, Intrinsics, RgbdView};
 pub use config::{MemoryConfig, SlamConfig, SlamMode};
 pub use db::MapDb;
 pub use error::SlamError;

@@ -240,6 +240,14 @@ pub fn run(
             slam.intrinsics()
         )));
     }
+    if sensors.imu.is_empty() {
+        if mode != Mode::Vo {
+            return Err(SlamError::Fusion(format!(
+                "mode {mode} needs the IMU stream (only vo runs on the camera alone)"
+            )));
+        }
+        return run_camera_only(frames, slam, opts, progress);
+    }
     let cfg = fusion_config_for(fusion, slam, mode);
     // The odometry gates the camera only where it carries the IMU (Slam::set_prior_gate).
     slam.set_prior_gate(mode.uses_imu());
@@ -335,6 +343,67 @@ pub fn run(
     let h = f.health();
     out.visual_accepted = h.counts.visual_pose.accepted;
     out.visual_rejected = h.counts.visual_pose.rejected();
+    out.keyframes = slam.keyframe_trajectory();
+    out.stats = slam.stats();
+    Ok(out)
+}
+
+/// `vo` on the camera alone (a dataset without IMU, such as TUM RGB-D's): no filter; the
+/// SLAM's own constant-velocity motion model is the guess. The fused trajectory is the
+/// SLAM's (there is nothing to fuse).
+fn run_camera_only(
+    frames: &mut dyn FrameSource,
+    slam: &mut Slam,
+    opts: &OfflineOptions,
+    progress: &mut dyn FnMut(usize, usize) -> ControlFlow<()>,
+) -> Result<OfflineRun, SlamError> {
+    slam.set_prior_gate(false);
+    let step = opts.frame_step.max(1);
+    let mut total = frames.len().div_ceil(step);
+    if let Some(m) = opts.max_frames {
+        total = total.min(m);
+    }
+    let mut out = OfflineRun {
+        mode: Mode::Vo,
+        slam_trajectory: Vec::with_capacity(total),
+        fused_trajectory: Vec::new(),
+        keyframes: Vec::new(),
+        links: Vec::new(),
+        stats: SlamStats::default(),
+        visual_accepted: 0,
+        visual_rejected: 0,
+        frames: Vec::with_capacity(total),
+        frame_ms: Vec::with_capacity(total),
+        interrupted: false,
+    };
+    let (mut rgb, mut depth) = (Vec::new(), Vec::new());
+    for done in 0..total {
+        let t = frames.read(done * step, &mut rgb, &mut depth)?;
+        let view = RgbdView {
+            t_ns: t,
+            rgb: &rgb,
+            depth: &depth,
+        };
+        let r = slam.process_frame(&view, None)?;
+        out.frame_ms
+            .push(r.timings.extract_ms + r.timings.track_ms + r.timings.backend_ms);
+        out.links.extend(r.links.iter().copied());
+        out.frames.push(FrameLog {
+            t_ns: t,
+            status: r.status,
+            inliers: r.inliers,
+            odom: None,
+            jumped: r.jumped,
+        });
+        if let Some(p) = r.pose_map_base {
+            out.slam_trajectory.push((t, p));
+        }
+        if progress(done + 1, total).is_break() {
+            out.interrupted = done + 1 < total;
+            break;
+        }
+    }
+    out.fused_trajectory = out.slam_trajectory.clone();
     out.keyframes = slam.keyframe_trajectory();
     out.stats = slam.stats();
     Ok(out)

@@ -123,6 +123,9 @@ pub struct SlamStats {
     pub retrievals: u64,
     /// Relocalizations (localization mode, or after being lost).
     pub relocalizations: u64,
+    /// Frames whose pose came from descriptor matching against the newest keyframes
+    /// after guided matching failed or was weak.
+    pub recoveries: u64,
 }
 
 #[derive(Debug, Clone)]
@@ -152,6 +155,11 @@ pub struct Slam {
     clock: Option<Arc<dyn Clock>>,
     next_id: u64,
     last_pose: Option<Isometry3<f64>>,
+    /// The last frame's time, `T_map_camera` and whether it was tracked.
+    last_frame: Option<(i64, Isometry3<f64>, bool)>,
+    /// The camera's last tracked motion (`T_prev_cur` over ns): the constant-velocity
+    /// guess when no odometry is given.
+    velocity: Option<(Isometry3<f64>, i64)>,
     /// `T_map_camera` of the last tracked frame (the prior gate's reference).
     last_tracked: Option<Isometry3<f64>>,
     last_kf: Option<u64>,
@@ -180,6 +188,8 @@ const MAP_ODOM_RESYNC_DEG: f64 = 20.0;
 
 /// The prior gate never widens beyond this, m …
 const PRIOR_GATE_MAX_M: f64 = 0.5;
+/// Keyframes matched by descriptor alone when guided tracking fails or is weak.
+const RECOVERY_KEYFRAMES: usize = 3;
 /// … and deg: the gyro keeps the heading to a fraction of a degree while lost.
 const PRIOR_GATE_MAX_DEG: f64 = 5.0;
 
@@ -228,6 +238,8 @@ impl Slam {
             clock,
             next_id: 1,
             last_pose: None,
+            last_frame: None,
+            velocity: None,
             last_tracked: None,
             last_kf: None,
             kf_ref_inliers: 0,
@@ -397,9 +409,17 @@ impl Slam {
         // a map jump, a relocalization). Chaining the odometry's motion since the last
         // frame onto the last SLAM pose instead would count the filter's pull towards
         // that pose a second time, and the loop would run away.
+        // Without odometry: the last pose moved on by the camera's last tracked motion
+        // (constant velocity, as ORB-SLAM's motion model), or the last pose.
         let pred = match (odom_cam, self.last_pose) {
             (Some(b), _) => self.t_map_odom * b,
-            (None, Some(p)) => p,
+            (None, Some(p)) => match (self.velocity, self.last_frame) {
+                (Some((d, dt)), Some((t_last, _, _))) if dt > 0 && view.t_ns > t_last => {
+                    let s = ((view.t_ns - t_last) as f64 / dt as f64).min(5.0);
+                    p * crate::geometry::interpolate(&Isometry3::identity(), &d, s)
+                }
+                _ => p,
+            },
             (None, None) => self.t_base_cam,
         };
         let mut res = FrameResult {
@@ -448,6 +468,17 @@ impl Slam {
             }
         }
         res.map_to_odom = self.t_map_odom;
+        if let Some(p) = res.pose_map_camera {
+            let tracked = res.status == TrackingStatus::Tracking;
+            if let Some((t0, p0, true)) = self.last_frame
+                && tracked
+                && !res.jumped
+                && view.t_ns > t0
+            {
+                self.velocity = Some((p0.inverse() * p, view.t_ns - t0));
+            }
+            self.last_frame = Some((view.t_ns, p, tracked));
+        }
         Ok(res)
     }
 
@@ -512,6 +543,19 @@ impl Slam {
                 self.t_map_odom = Isometry3::identity();
             }
         }
+        if tracked.as_ref().is_none_or(|t| t.inliers < 2 * min_in) {
+            // Guided matching needs a guess within its search window; a fast motion,
+            // blur or a step of several frames leaves it without one. Match the recent
+            // keyframes by descriptor alone (no guess), and track again from the pose
+            // that gives, if it explains more than the guided solution.
+            if let Some(g) = self.recover_pose(&pred, gate)
+                && let Some(tr) = self.tracker.track_with_prior(&g, false, gate)
+                && tracked.as_ref().is_none_or(|t| tr.inliers > t.inliers)
+            {
+                self.stats.recoveries += 1;
+                tracked = Some(tr);
+            }
+        }
         let tb = self.now_ms();
         match tracked {
             Some(tr) => {
@@ -524,6 +568,23 @@ impl Slam {
                 self.last_tracked = Some(tr.pose);
                 let kf_pose = self.graph.poses.get(&last_kf).copied().unwrap_or(tr.pose);
                 let rel = kf_pose.inverse() * tr.pose;
+                // Distance and angle count from the keyframe the frame shares the most
+                // inliers with, not from the newest one: a camera that turns back to a
+                // view it has (a hand-held sweep, a robot's turn in place and back) is
+                // tracked on the old keyframe and makes no new one, so no drift is added.
+                let covis = tr
+                    .inliers_per_node
+                    .iter()
+                    .max_by_key(|(n, c)| (*c, *n))
+                    .and_then(|(n, _)| self.graph.poses.get(n))
+                    .map_or(rel, |p| p.inverse() * tr.pose);
+                let nearest = if covis.translation.vector.norm() + angle(&covis)
+                    < rel.translation.vector.norm() + angle(&rel)
+                {
+                    covis
+                } else {
+                    rel
+                };
                 let from_kf = tr
                     .inliers_per_node
                     .iter()
@@ -536,8 +597,9 @@ impl Slam {
                 if self.kf_ref_inliers == 0 {
                     self.kf_ref_inliers = tr.inliers;
                 }
-                let need_kf = rel.translation.vector.norm() > self.cfg.tracking.keyframe_distance_m
-                    || angle(&rel).to_degrees() > self.cfg.tracking.keyframe_angle_deg
+                let need_kf = nearest.translation.vector.norm()
+                    > self.cfg.tracking.keyframe_distance_m
+                    || angle(&nearest).to_degrees() > self.cfg.tracking.keyframe_angle_deg
                     || (tr.inliers as f64)
                         < self.cfg.tracking.keyframe_inlier_ratio * self.kf_ref_inliers as f64
                     || tr.inliers < 2 * min_in;
@@ -594,6 +656,48 @@ impl Slam {
             res.timings.backend_ms = b - a;
         }
         Ok(())
+    }
+
+    /// `T_map_camera` from descriptor matching (no search window) against the newest
+    /// keyframes: the best-supported pose, or `None`. A pose outside the prior gate is
+    /// not taken.
+    fn recover_pose(
+        &mut self,
+        pred: &Isometry3<f64>,
+        gate: Option<Gate>,
+    ) -> Option<Isometry3<f64>> {
+        let cands: Vec<u64> = self
+            .nodes
+            .iter()
+            .rev()
+            .filter(|(_, n)| n.data.is_some())
+            .take(RECOVERY_KEYFRAMES)
+            .map(|(id, _)| *id)
+            .collect();
+        let mut best: Option<(usize, Isometry3<f64>)> = None;
+        for cand in cands {
+            let Some(pc) = self.graph.poses.get(&cand).copied() else {
+                continue;
+            };
+            let guess = pred.inverse() * pc;
+            let tc = &self.cfg.tracking;
+            let (max_h, ratio, min_in) = (tc.max_hamming, tc.ratio, tc.min_inliers);
+            if let Some((t_cand_cur, _, inl)) =
+                self.match_node(cand, Some(&guess), max_h, ratio, min_in)
+            {
+                let pose = pc * t_cand_cur;
+                if let Some(g) = gate {
+                    let d = g.centre.inverse() * pose;
+                    if d.translation.vector.norm() > g.max_m || d.rotation.angle() > g.max_rad {
+                        continue;
+                    }
+                }
+                if best.as_ref().is_none_or(|(n, _)| inl > *n) {
+                    best = Some((inl, pose));
+                }
+            }
+        }
+        best.map(|(_, p)| p)
     }
 
     fn min_covariance(&self) -> Matrix6<f64> {
@@ -666,7 +770,11 @@ impl Slam {
                 if d <= 0.0 || d > self.cfg.tracking.max_depth_m * 1.6 {
                     continue;
                 }
-                let p = self.k.unproject(x as f64, y as f64, d);
+                let (u, v) = match self.tracker.undistortion_map() {
+                    Some(m) => (f64::from(m[y * w + x][0]), f64::from(m[y * w + x][1])),
+                    None => (x as f64, y as f64),
+                };
+                let p = self.k.unproject(u, v, d);
                 let c = &view.rgb[(y * w + x) * 3..(y * w + x) * 3 + 3];
                 cloud.push(CloudPoint {
                     p: [p.x as f32, p.y as f32, p.z as f32],
@@ -723,7 +831,7 @@ impl Slam {
             .collect();
         near.sort_by(|a, b| a.0.total_cmp(&b.0));
         let extra = if self.cfg.mode == SlamMode::Mapping {
-            2
+            self.cfg.tracking.local_map_near_keyframes
         } else {
             kmax
         };
@@ -759,6 +867,20 @@ impl Slam {
         cand: u64,
         guess: Option<&Isometry3<f64>>,
     ) -> Option<(Isometry3<f64>, Matrix6<f64>, usize)> {
+        let min_in = self.cfg.loop_closure.min_inliers;
+        self.match_node(cand, guess, 64, 0.8, min_in)
+    }
+
+    /// [`Slam::verify`] with the match thresholds given: the largest Hamming distance,
+    /// the best/second-best ratio and the inliers needed.
+    fn match_node(
+        &mut self,
+        cand: u64,
+        guess: Option<&Isometry3<f64>>,
+        max_hamming: u32,
+        ratio: f64,
+        min_in: usize,
+    ) -> Option<(Isometry3<f64>, Matrix6<f64>, usize)> {
         let data = self.nodes.get(&cand)?.data.clone()?;
         let f = self.tracker.frame();
         let mut corr = Vec::new();
@@ -778,7 +900,7 @@ impl Slam {
                     d2 = h;
                 }
             }
-            if b == usize::MAX || d1 > 64 || f64::from(d1) > 0.8 * f64::from(d2) {
+            if b == usize::MAX || d1 > max_hamming || f64::from(d1) > ratio * f64::from(d2) {
                 continue;
             }
             let kp = data.keypoints[ci];
@@ -791,7 +913,6 @@ impl Slam {
         }
         let mut cfg = self.cfg.tracking.clone();
         cfg.ransac_iterations = cfg.ransac_iterations.max(200);
-        let min_in = self.cfg.loop_closure.min_inliers;
         let est = solve_pose(&self.k, &corr, guess, &cfg, min_in, &mut self.rng)?;
         // Spread check: inliers concentrated in one spot make a weak constraint.
         let t_cand_cur = est.t_cur_ref.inverse();

@@ -296,9 +296,13 @@ pub struct Intrinsics {
     pub cx: f64,
     /// Principal point y, px.
     pub cy: f64,
-    /// Brown-Conrady k1, k2, p1, p2, k3.
+    /// Distortion coefficients k1, k2, p1, p2, k3 (OpenCV's order; default 0).
     #[serde(default)]
     pub distortion: [f64; 5],
+    /// What the coefficients mean: `plumb_bob` (default: OpenCV / ROS
+    /// `camera_calibration`), `inverse_brown_conrady` (librealsense) or `none`.
+    #[serde(default)]
+    pub distortion_model: viwo_bus::DistortionModel,
 }
 
 /// How the time of a frame is known.

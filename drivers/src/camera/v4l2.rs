@@ -1130,6 +1130,11 @@ impl CameraSource for V4l2Source {
                 info.cx = i.cx;
                 info.cy = i.cy;
                 info.distortion = i.distortion;
+                info.distortion_model = if i.distortion.iter().all(|c| *c == 0.0) {
+                    viwo_bus::DistortionModel::None as u32
+                } else {
+                    i.distortion_model as u32
+                };
             }
             None => tracing::warn!(
                 device = %self.cfg.device,

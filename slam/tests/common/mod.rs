@@ -36,6 +36,7 @@ pub fn intrinsics(cam: &CameraSimConfig) -> Intrinsics {
         cx: c.cx,
         cy: c.cy,
         depth_scale_m: 0.001,
+        distortion: viwo_slam::Distortion::None,
     }
 }
 

@@ -14,7 +14,7 @@ use realsense_rust::kind::{
 };
 use realsense_rust::pipeline::{ActivePipeline, FrameWaitError, InactivePipeline};
 use realsense_rust::processing_blocks::align::Align;
-use viwo_bus::{CameraInfo, ColorFormat, FixedName, RgbdFrame};
+use viwo_bus::{CameraInfo, ColorFormat, DistortionModel, FixedName, RgbdFrame};
 use viwo_core::time::Clock;
 
 use super::D435Config;
@@ -302,6 +302,9 @@ impl CameraSource for D435Source {
                 info.cx = f64::from(i.ppx());
                 info.cy = f64::from(i.ppy());
                 info.distortion = i.0.coeffs.map(f64::from);
+                info.distortion_model = distortion_model_of(i.0.model as i32, &info.distortion)
+                    .map_err(|m| lib_err(&self.port, "reading the color intrinsics", m))?
+                    as u32;
             }
             Some(Err(e)) => {
                 return Err(lib_err(&self.port, "reading the color intrinsics", e));
@@ -423,5 +426,26 @@ impl CameraSource for D435Source {
 
     fn close(&mut self) {
         self.open = None;
+    }
+}
+
+/// The bus model of a librealsense `rs2_distortion` value (the C enum's order: none,
+/// modified Brown–Conrady, inverse Brown–Conrady, F-theta, Brown–Conrady,
+/// Kannala–Brandt). The modified model (tangential terms applied after the radial ones)
+/// is taken as plumb-bob: the two differ by products of the tangential and radial
+/// coefficients, far below a pixel for a D4xx colour lens. Fisheye models are refused,
+/// not silently treated as pinhole.
+fn distortion_model_of(model: i32, coeffs: &[f64; 5]) -> Result<DistortionModel, String> {
+    if coeffs.iter().all(|c| *c == 0.0) {
+        return Ok(DistortionModel::None);
+    }
+    match model {
+        0 => Ok(DistortionModel::None),
+        1 | 4 => Ok(DistortionModel::PlumbBob),
+        2 => Ok(DistortionModel::InverseBrownConrady),
+        m => Err(format!(
+            "the color stream's distortion model (rs2_distortion {m}) is a fisheye model, \
+             which the SLAM does not handle"
+        )),
     }
 }
