@@ -1,6 +1,8 @@
 //! viwo-sim: simulated devices that speak the real protocols, driven by one ground truth.
 //!
 //! - [`motion`]: the robot's ground-truth motion (scripted differential-drive paths).
+//! - [`random_path`]: seeded random paths through a world's free space (the SLAM's
+//!   generalization suite).
 //! - [`imu`]: the Hi226 model (Table 2 noise, bias random walk, own clock, mount).
 //! - [`stm32`]: the STM32 + skid-steer wheel model (effective track, slip, ticks).
 //! - [`device`]: runs a model in real time on a pty, with fault injection.
@@ -29,6 +31,7 @@ pub mod imu;
 pub mod link;
 pub mod motion;
 pub mod pty;
+pub mod random_path;
 pub mod render;
 pub mod runs;
 pub mod stm32;
