@@ -746,6 +746,8 @@ impl Odometry {
     pub const SLIPPING: u32 = 1;
     /// Flag: the frame is anchored to the SLAM map.
     pub const ANCHORED: u32 = 2;
+    /// Flag: the filter is initialized (set on every output it publishes).
+    pub const INITIALIZED: u32 = 4;
 }
 
 impl Default for Odometry {

@@ -59,7 +59,7 @@ pub fn visual_input(v: &VisualPoseMsg) -> viwo_fusion::types::VisualPose {
 pub fn odometry_msg(o: &viwo_fusion::Output, seq: u64) -> Odometry {
     let q = o.orientation.quaternion();
     let flat = |m: &Matrix6<f64>| -> [f64; 36] { std::array::from_fn(|i| m[(i / 6, i % 6)]) };
-    let mut flags = 4;
+    let mut flags = Odometry::INITIALIZED;
     if o.slipping {
         flags |= Odometry::SLIPPING;
     }

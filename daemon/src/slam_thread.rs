@@ -20,7 +20,9 @@ use viwo_bus::{
 use viwo_core::component::{Component, Progress};
 use viwo_core::tf::frames;
 use viwo_core::time::Clock;
-use viwo_slam::{FrameResult, Intrinsics, RgbdView, Slam, SlamConfig, SlamError, TrackingStatus};
+use viwo_slam::{
+    FrameResult, Intrinsics, OdomGuess, RgbdView, Slam, SlamConfig, SlamError, TrackingStatus,
+};
 
 use crate::tf::transform_msg;
 
@@ -82,19 +84,33 @@ pub fn visual_pose_msg(r: &FrameResult) -> Option<VisualPoseMsg> {
     })
 }
 
-/// `T_odom_base` at `t_ns` from outputs in time order: interpolated between the two
-/// around it, or the nearest one if it is within [`ODOM_MAX_GAP_NS`].
-pub fn odom_at(buf: &VecDeque<(i64, Isometry3<f64>)>, t_ns: i64) -> Option<Isometry3<f64>> {
+/// The SLAM's guess from a bus odometry message: the pose, and whether it may gate the
+/// camera ([`OdomGuess::from_filter`], the rule of the offline closed loop too: only an
+/// initialized filter anchored to the map and sure of its pose).
+pub fn odom_guess(o: &Odometry) -> OdomGuess {
+    let cov = Matrix6::from_row_slice(&o.pose_covariance);
+    let initialized = o.flags & Odometry::INITIALIZED != 0;
+    let anchored = initialized && o.flags & Odometry::ANCHORED != 0;
+    OdomGuess::from_filter(odom_pose(o), anchored, &cov)
+}
+
+/// The guess at `t_ns` from outputs in time order: the pose interpolated between the two
+/// around it, or the nearest one if it is within [`ODOM_MAX_GAP_NS`]; a prior only if
+/// every output it comes from is one.
+pub fn odom_at(buf: &VecDeque<(i64, OdomGuess)>, t_ns: i64) -> Option<OdomGuess> {
     let after = buf.partition_point(|(t, _)| *t < t_ns);
     match (
         after.checked_sub(1).and_then(|i| buf.get(i)),
         buf.get(after),
     ) {
-        (Some((ta, a)), Some((tb, b))) if tb > ta => Some(viwo_slam::geometry::interpolate(
-            a,
-            b,
-            (t_ns - ta) as f64 / (tb - ta) as f64,
-        )),
+        (Some((ta, a)), Some((tb, b))) if tb > ta => Some(OdomGuess {
+            pose: viwo_slam::geometry::interpolate(
+                &a.pose,
+                &b.pose,
+                (t_ns - ta) as f64 / (tb - ta) as f64,
+            ),
+            prior: a.prior && b.prior,
+        }),
         (_, Some((tb, b))) if tb - t_ns <= ODOM_MAX_GAP_NS => Some(*b),
         (Some((ta, a)), None) if t_ns - ta <= ODOM_MAX_GAP_NS => Some(*a),
         _ => None,
@@ -125,7 +141,7 @@ pub struct SlamThread {
     visual: Publisher<VisualPoseMsg>,
     tf: Publisher<DynamicTransform>,
     clock: Arc<dyn Clock>,
-    odom_buf: VecDeque<(i64, Isometry3<f64>)>,
+    odom_buf: VecDeque<(i64, OdomGuess)>,
     last_frame_ns: Option<u64>,
     last_status: Option<TrackingStatus>,
     counts: SlamThreadCounts,
@@ -192,7 +208,7 @@ impl SlamThread {
             if self.odom_buf.back().is_some_and(|(tb, _)| *tb >= t) {
                 continue;
             }
-            self.odom_buf.push_back((t, odom_pose(&o)));
+            self.odom_buf.push_back((t, odom_guess(&o)));
         }
         if let Some(&(newest, _)) = self.odom_buf.back() {
             while self
@@ -256,7 +272,7 @@ impl SlamThread {
             rgb: frame.rgb(),
             depth: frame.depth(),
         };
-        let r = slam.process_frame(&view, odom.as_ref())?;
+        let r = slam.process_frame_guess(&view, odom.as_ref())?;
         self.counts.processed += 1;
         if self.last_status != Some(r.status) {
             tracing::info!(status = ?r.status, inliers = r.inliers, "tracking state");
@@ -361,21 +377,55 @@ mod tests {
         Isometry3::translation(x, 0.0, 0.0)
     }
 
+    fn guess(x: f64, prior: bool) -> OdomGuess {
+        OdomGuess { pose: at(x), prior }
+    }
+
     #[test]
     fn odometry_is_interpolated_at_the_image_time() {
-        let buf: VecDeque<_> = [(0, at(0.0)), (10_000_000, at(1.0)), (20_000_000, at(3.0))]
-            .into_iter()
-            .collect();
+        let buf: VecDeque<_> = [
+            (0, guess(0.0, false)),
+            (10_000_000, guess(1.0, true)),
+            (20_000_000, guess(3.0, true)),
+        ]
+        .into_iter()
+        .collect();
         let p = odom_at(&buf, 15_000_000).unwrap();
-        assert!((p.translation.x - 2.0).abs() < 1e-12);
+        assert!((p.pose.translation.x - 2.0).abs() < 1e-12 && p.prior);
+        // between an output that is no prior and one that is: no prior
+        let p = odom_at(&buf, 5_000_000).unwrap();
+        assert!((p.pose.translation.x - 0.5).abs() < 1e-12 && !p.prior);
         let p = odom_at(&buf, 10_000_000).unwrap();
-        assert!((p.translation.x - 1.0).abs() < 1e-12);
+        assert!((p.pose.translation.x - 1.0).abs() < 1e-12);
         // newer than the newest output: the nearest, within the gap
         let p = odom_at(&buf, 40_000_000).unwrap();
-        assert!((p.translation.x - 3.0).abs() < 1e-12);
+        assert!((p.pose.translation.x - 3.0).abs() < 1e-12);
         assert!(odom_at(&buf, 20_000_000 + ODOM_MAX_GAP_NS + 1).is_none());
         assert!(odom_at(&buf, -ODOM_MAX_GAP_NS - 1).is_none());
         assert!(odom_at(&VecDeque::new(), 0).is_none());
+    }
+
+    #[test]
+    fn only_an_anchored_confident_filter_gates_the_camera() {
+        let mut o = Odometry {
+            flags: Odometry::INITIALIZED | Odometry::ANCHORED,
+            ..Default::default()
+        };
+        for k in [0, 7, 14, 35] {
+            o.pose_covariance[k] = 0.01f64.powi(2);
+        }
+        assert!(odom_guess(&o).prior);
+        // not anchored to the map (its start frame)
+        o.flags = Odometry::INITIALIZED;
+        assert!(!odom_guess(&o).prior);
+        // anchored but unsure of its position (lost the camera for long)
+        o.flags = Odometry::INITIALIZED | Odometry::ANCHORED;
+        o.pose_covariance[0] = 0.5f64.powi(2);
+        assert!(!odom_guess(&o).prior);
+        o.pose_covariance[0] = 0.01f64.powi(2);
+        // … or of its heading
+        o.pose_covariance[35] = 10f64.to_radians().powi(2);
+        assert!(!odom_guess(&o).prior);
     }
 
     #[test]

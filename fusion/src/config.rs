@@ -223,6 +223,24 @@ pub struct InitConfig {
     pub gyro_bias_sigma_rad_s: f64,
     /// Prior σ of the accelerometer bias, m/s² (default 0.2).
     pub accel_bias_sigma_m_s2: f64,
+    /// Initialize in motion (mode `viwo`, default true): when the wheels turn, the filter
+    /// does not wait for a standstill or the timeout. Roll and pitch come from the
+    /// accelerometer averaged over `moving_window_s` with the motion's own acceleration
+    /// (forward: the wheel speed's slope; lateral: wheel speed × gyro yaw rate) taken
+    /// out, the velocity from the wheel speed; position and yaw start at 0 (the odom
+    /// frame), to be anchored by the first visual pose.
+    pub moving: bool,
+    /// Window of the in-motion initialization, s (default 0.5).
+    pub moving_window_s: f64,
+    /// Max. rotation rate in that window, rad/s (default 0.6: the lateral acceleration
+    /// is compensated, the lever arm and the gyro bias are not).
+    pub moving_gyro_max_rad_s: f64,
+    /// Max. per-axis std of the motion-compensated accelerometer in the window, m/s²
+    /// (default 1.0: vibration; more means motion the wheels do not explain).
+    pub moving_accel_std_max_m_s2: f64,
+    /// Initial velocity σ when initialized in motion, m/s, plus 10 % of the speed
+    /// (default 0.05: the encoders' speed, with slip).
+    pub moving_velocity_sigma_m_s: f64,
 }
 
 impl Default for InitConfig {
@@ -239,6 +257,11 @@ impl Default for InitConfig {
             velocity_sigma_m_s: 0.01,
             gyro_bias_sigma_rad_s: 0.02,
             accel_bias_sigma_m_s2: 0.2,
+            moving: true,
+            moving_window_s: 0.5,
+            moving_gyro_max_rad_s: 0.6,
+            moving_accel_std_max_m_s2: 1.0,
+            moving_velocity_sigma_m_s: 0.05,
         }
     }
 }
@@ -705,6 +728,19 @@ impl FusionConfig {
             (
                 "init.accel_bias_sigma_m_s2",
                 self.init.accel_bias_sigma_m_s2,
+            ),
+            ("init.moving_window_s", self.init.moving_window_s),
+            (
+                "init.moving_gyro_max_rad_s",
+                self.init.moving_gyro_max_rad_s,
+            ),
+            (
+                "init.moving_accel_std_max_m_s2",
+                self.init.moving_accel_std_max_m_s2,
+            ),
+            (
+                "init.moving_velocity_sigma_m_s",
+                self.init.moving_velocity_sigma_m_s,
             ),
             ("wheel.wheel_radius_m", self.wheel.wheel_radius_m),
             ("wheel.track_width_m", self.wheel.track_width_m),

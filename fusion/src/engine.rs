@@ -166,6 +166,10 @@ pub struct Fusion {
     init_first_ns: Option<i64>,
     initialized_at_ns: Option<i64>,
     stationary_init: bool,
+    moving_init: bool,
+    /// Wheel forward speeds (interval midpoint, m/s) while initializing, for the
+    /// in-motion initialization (allocated once).
+    init_wheel: VecDeque<(i64, f64)>,
     resets: u64,
     last_wheel: Option<WheelTicks>,
     wheel_last_motion_ns: Option<i64>,
@@ -184,6 +188,9 @@ pub const MAX_ABS_STAMP_NS: i64 = 1 << 62;
 fn stamp_ok(t_ns: i64) -> bool {
     t_ns.unsigned_abs() <= MAX_ABS_STAMP_NS as u64
 }
+
+/// Wheel speeds kept for the in-motion initialization (2.5 s at 200 Hz).
+const INIT_WHEEL_CAP: usize = 512;
 
 /// Capacity of the rejection log (read it with [`Fusion::pop_rejection`]).
 pub const REJECTION_LOG_CAPACITY: usize = 4096;
@@ -285,6 +292,8 @@ impl Fusion {
             init_first_ns: None,
             initialized_at_ns: None,
             stationary_init: false,
+            moving_init: false,
+            init_wheel: VecDeque::with_capacity(INIT_WHEEL_CAP),
             resets: 0,
             last_wheel: None,
             wheel_last_motion_ns: None,
@@ -537,7 +546,7 @@ impl Fusion {
         };
         let first = self.init_first_ns.unwrap_or(last.t_ns);
         if !self.par.mode.uses_imu() {
-            self.initialize(&last, None, false);
+            self.initialize(&last, None, InitKind::Timeout);
             return;
         }
         let ic = &self.par.cfg.init;
@@ -571,6 +580,14 @@ impl Fusion {
             && va.max().sqrt() <= ic.accel_std_max_m_s2
             && mg.norm() <= ic.gyro_mean_max_rad_s;
         let timed_out = (last.t_ns - first) as f64 * NS >= ic.timeout_s;
+        if !stationary
+            && ic.moving
+            && self.par.mode.wheel_updates()
+            && let Some((stats, v_fwd)) = self.moving_init_stats(&last)
+        {
+            self.initialize(&last, Some(stats), InitKind::Moving { v_fwd });
+            return;
+        }
         if stationary || timed_out {
             let stats = InitStats {
                 mean_gyro: mg,
@@ -580,11 +597,101 @@ impl Fusion {
                 n: nf,
                 span_s: (last.t_ns - t_min) as f64 * NS,
             };
-            self.initialize(&last, Some(stats), stationary);
+            let kind = if stationary {
+                InitKind::Stationary
+            } else {
+                InitKind::Timeout
+            };
+            self.initialize(&last, Some(stats), kind);
         }
     }
 
-    fn initialize(&mut self, last: &ImuRec, stats: Option<InitStats>, stationary: bool) {
+    /// The in-motion initialization's window statistics (`init.moving`), if the robot
+    /// drives on its wheels, turns slowly enough and the accelerometer, with the
+    /// motion's acceleration the wheels and gyro explain taken out, reads gravity:
+    /// the compensated mean (for roll/pitch) and the forward speed at `last`.
+    fn moving_init_stats(&self, last: &ImuRec) -> Option<(InitStats, f64)> {
+        let ic = &self.par.cfg.init;
+        let window_ns = (ic.moving_window_s * 1e9) as i64;
+        let t0 = last.t_ns - window_ns;
+        // Wheel speeds over the window (a little before it, to interpolate at its start).
+        let margin = 100_000_000;
+        let ws = || {
+            self.init_wheel
+                .iter()
+                .filter(move |(t, _)| *t >= t0 - margin && *t <= last.t_ns)
+        };
+        let (&(ta, va_w), &(tb, vb_w)) = (ws().next()?, ws().last()?);
+        if ws().count() < 3 || last.t_ns - tb > margin || tb - ta < window_ns / 2 {
+            return None;
+        }
+        if ws().all(|(_, v)| v.abs() < 0.02) {
+            // Not driving: the stationary window or the timeout decide.
+            return None;
+        }
+        let a_fwd = (vb_w - va_w) / ((tb - ta) as f64 * NS);
+        let speed_at = |t: i64| -> f64 {
+            let mut prev = None;
+            for &(tw, v) in ws() {
+                if tw >= t {
+                    return match prev {
+                        Some((tp, vp)) if tw > tp => {
+                            vp + (v - vp) * (t - tp) as f64 / (tw - tp) as f64
+                        }
+                        _ => v,
+                    };
+                }
+                prev = Some((tw, v));
+            }
+            vb_w + a_fwd * (t - tb) as f64 * NS
+        };
+        let r_bi = self.par.geom.r_bi;
+        let r_ib = r_bi.transpose();
+        let mut n = 0usize;
+        let (mut sg, mut sa) = (Vector3::zeros(), Vector3::zeros());
+        let (mut sg2, mut sa2) = (Vector3::zeros(), Vector3::zeros());
+        let mut t_min = last.t_ns;
+        for r in self.imu.iter().rev().take_while(|r| r.t_ns >= t0) {
+            let w_base = r_bi * r.gyro;
+            if w_base.norm() > ic.moving_gyro_max_rad_s {
+                return None;
+            }
+            // Kinematic acceleration of base_link on the floor, base axes.
+            let a_kin = Vector3::new(a_fwd, speed_at(r.t_ns) * w_base.z, 0.0);
+            let a = r.accel - r_ib * a_kin;
+            n += 1;
+            sg += r.gyro;
+            sa += a;
+            sg2 += r.gyro.component_mul(&r.gyro);
+            sa2 += a.component_mul(&a);
+            t_min = r.t_ns;
+        }
+        if n < 10 || ((last.t_ns - t_min) as f64) < 0.9 * window_ns as f64 {
+            return None;
+        }
+        let nf = n as f64;
+        let mg = sg / nf;
+        let ma = sa / nf;
+        let vg = (sg2 / nf - mg.component_mul(&mg)).map(|v| v.max(0.0));
+        let va = (sa2 / nf - ma.component_mul(&ma)).map(|v| v.max(0.0));
+        if va.max().sqrt() > ic.moving_accel_std_max_m_s2
+            || (ma.norm() - self.par.gravity).abs() > 0.5
+        {
+            return None;
+        }
+        let stats = InitStats {
+            mean_gyro: mg,
+            mean_accel: ma,
+            var_gyro: vg,
+            var_accel: va,
+            n: nf,
+            span_s: (last.t_ns - t_min) as f64 * NS,
+        };
+        Some((stats, speed_at(last.t_ns)))
+    }
+
+    fn initialize(&mut self, last: &ImuRec, stats: Option<InitStats>, kind: InitKind) {
+        let stationary = kind == InitKind::Stationary;
         let par = &self.par;
         let ic = &par.cfg.init;
         let geom = &par.geom;
@@ -627,10 +734,10 @@ impl Fusion {
                 p[(IT + a, IT + b)] = pt[(a, b)];
             }
         }
-        let vsig = if stationary {
-            ic.velocity_sigma_m_s
-        } else {
-            1.0
+        let vsig = match kind {
+            InitKind::Stationary => ic.velocity_sigma_m_s,
+            InitKind::Moving { v_fwd } => ic.moving_velocity_sigma_m_s + 0.1 * v_fwd.abs(),
+            InitKind::Timeout => 1.0,
         };
         set3(&mut p, IV, vsig * vsig);
         set3(&mut p, IBA, ic.accel_bias_sigma_m_s2.powi(2));
@@ -655,13 +762,19 @@ impl Fusion {
             // The window mean has the white-noise variance σ²/T — or, when the platform
             // vibrates, the sample variance / n, whichever is larger. Moving (timeout):
             // the full sample variance.
-            let (var_a, var_g) = if stationary {
-                (
+            // In motion the compensated mean is as good as the wheels' acceleration
+            // (their speed's slope, slip): 0.05 m/s² more, about 0.3° of tilt.
+            let (var_a, var_g) = match kind {
+                InitKind::Stationary => (
                     (st.var_accel / st.n).map(|v| v.max(sa * sa / st.span_s.max(1e-3)) + 1e-8),
                     (st.var_gyro / st.n).map(|v| v.max(sg * sg / st.span_s.max(1e-3)) + 1e-12),
-                )
-            } else {
-                (st.var_accel.map(|v| v + 0.01), st.var_gyro)
+                ),
+                InitKind::Moving { .. } => (
+                    (st.var_accel / st.n)
+                        .map(|v| v.max(sa * sa / st.span_s.max(1e-3)) + 0.05 * 0.05),
+                    st.var_gyro,
+                ),
+                InitKind::Timeout => (st.var_accel.map(|v| v + 0.01), st.var_gyro),
             };
             let (y, j, rr) = models::gravity(&x, &st.mean_accel, par.gravity, &var_a);
             let _ = eskf::update(&mut x, &mut p, &layout, &y, &j, &rr, f64::INFINITY);
@@ -676,6 +789,12 @@ impl Fusion {
             // Keep the origin at base_link after the tilt correction.
             let r = *x.q.to_rotation_matrix().matrix();
             x.p = -(r * geom.p_ib);
+            if let InitKind::Moving { v_fwd } = kind {
+                // The IMU moves with base_link (the lever arm's ω × p is left to the
+                // velocity σ): forward at the wheel speed, in world axes.
+                let r_wb = r * r_bi.transpose();
+                x.v = r_wb * Vector3::new(v_fwd, 0.0, 0.0);
+            }
         }
         let mut aux = Aux {
             gyro: last.gyro,
@@ -697,6 +816,8 @@ impl Fusion {
         self.phase = Phase::Running;
         self.initialized_at_ns = Some(last.t_ns);
         self.stationary_init = stationary;
+        self.moving_init = matches!(kind, InitKind::Moving { .. });
+        self.init_wheel.clear();
         self.next_planar_ns = last.t_ns;
         self.after_step();
     }
@@ -757,6 +878,11 @@ impl Fusion {
             return Err(self.reject_now(kind, s.t_ns, RejectReason::Invalid));
         }
         if self.phase != Phase::Running {
+            if self.init_wheel.len() >= INIT_WHEEL_CAP {
+                self.init_wheel.pop_front();
+            }
+            let t_mid = prev.t_ns + (s.t_ns - prev.t_ns) / 2;
+            self.init_wheel.push_back((t_mid, 0.5 * (ul + ur)));
             return Err(self.reject_now(kind, s.t_ns, RejectReason::BeforeInit));
         }
         if mode.wheel_input() {
@@ -1071,6 +1197,7 @@ impl Fusion {
             phase: self.phase,
             initialized_at_ns: self.initialized_at_ns,
             stationary_init: self.stationary_init,
+            moving_init: self.moving_init,
             resets: self.resets,
             reanchors: self.cur.aux.reanchors,
             counts,
@@ -1105,6 +1232,17 @@ impl Fusion {
             self.reject_now(MeasurementKind::Imu, c.t_ns, RejectReason::Future);
         }
     }
+}
+
+/// How the filter initialized.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum InitKind {
+    /// A stationary window: gravity and gyro bias.
+    Stationary,
+    /// In motion (`init.moving`): compensated gravity, the wheels' forward speed, m/s.
+    Moving { v_fwd: f64 },
+    /// The timeout (or no IMU): whatever the window holds, large uncertainty.
+    Timeout,
 }
 
 #[derive(Debug, Clone, Copy)]

@@ -304,8 +304,12 @@ pub struct Health {
     pub phase: Phase,
     /// When the filter initialized, ns.
     pub initialized_at_ns: Option<i64>,
-    /// Whether initialization found a stationary period (else it timed out).
+    /// Whether initialization found a stationary period (else it initialized in motion
+    /// or timed out).
     pub stationary_init: bool,
+    /// Whether the filter initialized in motion (`init.moving`: tilt from the
+    /// motion-compensated accelerometer, velocity from the wheels).
+    pub moving_init: bool,
     /// Re-initializations (IMU gaps, numerical failure).
     pub resets: u64,
     /// Re-anchorings to the visual map after consecutive rejections.

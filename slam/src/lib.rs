@@ -41,4 +41,4 @@ pub use camera::{Intrinsics, RgbdView};
 pub use config::{MemoryConfig, SlamConfig, SlamMode};
 pub use db::MapDb;
 pub use error::SlamError;
-pub use slam::{FrameResult, LinkEvent, Slam, SlamStats, TrackingStatus};
+pub use slam::{FrameResult, LinkEvent, OdomGuess, Slam, SlamStats, TrackingStatus};

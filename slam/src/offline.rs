@@ -6,7 +6,9 @@
 //!
 //! 1. the IMU and encoder samples up to the image time go into the filter;
 //! 2. the filter's `odom_combined` at the image time (interpolated between its two
-//!    outputs around it) is the motion guess of [`Slam::process_frame`];
+//!    outputs around it) is the motion guess of [`Slam::process_frame_guess`]; it gates
+//!    the camera only once the filter is anchored to the map and sure of its pose
+//!    ([`OdomGuess::from_filter`], the daemon's rule too);
 //! 3. a tracked SLAM pose (`T_map_camera` with its covariance) goes back into the filter
 //!    as an absolute visual update, stamped at the image time — the paper's loop.
 //!
@@ -28,7 +30,7 @@ use crate::camera::{Intrinsics, RgbdView};
 use crate::dataset::Dataset;
 use crate::error::SlamError;
 use crate::geometry::interpolate;
-use crate::slam::{LinkEvent, Slam, SlamStats, TrackingStatus};
+use crate::slam::{LinkEvent, OdomGuess, Slam, SlamStats, TrackingStatus};
 
 /// Frames of a run, read one at a time into caller buffers (a dataset on disk, or a
 /// renderer in the tests).
@@ -294,7 +296,13 @@ pub fn run(
             rgb: &rgb,
             depth: &depth,
         };
-        let r = slam.process_frame(&view, odom.as_ref())?;
+        // Whether the guess may gate the camera: the filter's newest state (at most one
+        // IMU period after the image) decides, by the rule the daemon uses too.
+        let guess = odom.map(|pose| match f.output() {
+            Some(o) => OdomGuess::from_filter(pose, o.anchored, &o.pose_covariance),
+            None => OdomGuess { pose, prior: false },
+        });
+        let r = slam.process_frame_guess(&view, guess.as_ref())?;
         out.frame_ms
             .push(r.timings.extract_ms + r.timings.track_ms + r.timings.backend_ms);
         out.links.extend(r.links.iter().copied());

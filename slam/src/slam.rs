@@ -65,6 +65,44 @@ pub struct Timings {
     pub backend_ms: f64,
 }
 
+/// The fused odometry at an image time, as the SLAM's motion guess
+/// ([`Slam::process_guess`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OdomGuess {
+    /// `T_odom_base`.
+    pub pose: Isometry3<f64>,
+    /// Whether the pose is trustworthy enough to gate the visual solution as a prior
+    /// ([`OdomGuess::from_filter`] decides; the gate also needs
+    /// [`Slam::set_prior_gate`]).
+    pub prior: bool,
+}
+
+impl OdomGuess {
+    /// A filter output as the guess, with the one rule of when it may gate the camera
+    /// (the offline closed loop and the daemon's SLAM thread both use it): only once the
+    /// filter is **anchored** to the SLAM's map — it has applied the SLAM's poses, so its
+    /// frame is the map — and its own 1σ position and yaw uncertainty (`pose_covariance`
+    /// in ROS order: x y z, rotation about x y z) are within half of what the gate can
+    /// widen to. Before that its pose is not a measurement of where the camera is: a
+    /// filter that initialized in motion or after its timeout starts at its own origin,
+    /// with a velocity and heading it has yet to learn, and a gate centred there refuses
+    /// every correct visual solution — the SLAM would stay lost, and the filter would
+    /// never get the pose that anchors it.
+    pub fn from_filter(
+        pose: Isometry3<f64>,
+        anchored: bool,
+        pose_covariance: &Matrix6<f64>,
+    ) -> OdomGuess {
+        let c = pose_covariance;
+        let sigma_m = c[(0, 0)].max(c[(1, 1)]).max(c[(2, 2)]).max(0.0).sqrt();
+        let sigma_yaw = c[(5, 5)].max(0.0).sqrt();
+        let prior = anchored
+            && 2.0 * sigma_m <= PRIOR_GATE_MAX_M
+            && 2.0 * sigma_yaw <= PRIOR_GATE_MAX_DEG.to_radians();
+        OdomGuess { pose, prior }
+    }
+}
+
 /// The result of one frame.
 #[derive(Debug, Clone)]
 pub struct FrameResult {
@@ -368,12 +406,26 @@ impl Slam {
     }
 
     /// Processes one frame. `odom` is the fused odometry `T_odom_base` at the image
-    /// time (the motion guess); without it the last pose is the guess.
+    /// time (the motion guess, and a prior that gates the camera if
+    /// [`Slam::set_prior_gate`]); without it the last pose is the guess.
     pub fn process(
         &mut self,
         view: &RgbdView<'_>,
         odom: Option<&Isometry3<f64>>,
     ) -> Result<FrameResult, SlamError> {
+        let guess = odom.map(|&pose| OdomGuess { pose, prior: true });
+        self.process_guess(view, guess.as_ref())
+    }
+
+    /// [`Slam::process`] with the odometry's trust: a guess whose `prior` is false is
+    /// the motion guess only, never a gate ([`OdomGuess::from_filter`]).
+    pub fn process_guess(
+        &mut self,
+        view: &RgbdView<'_>,
+        guess: Option<&OdomGuess>,
+    ) -> Result<FrameResult, SlamError> {
+        let odom = guess.map(|g| &g.pose);
+        let gate_now = guess.is_some_and(|g| g.prior);
         let n = self.k.width as usize * self.k.height as usize;
         if view.rgb.len() < n * 3 || view.depth.len() < n {
             return Err(SlamError::Camera(format!(
@@ -418,7 +470,7 @@ impl Slam {
         if self.cfg.mode == SlamMode::Localization {
             self.localization_step(&mut res, pred, odom)?;
         } else {
-            self.mapping_step(&mut res, pred, odom)?;
+            self.mapping_step(&mut res, pred, odom, gate_now)?;
         }
         let t3 = self.now_ms();
         if let (Some(a), Some(b), Some(c)) = (t0, t1, t3) {
@@ -456,6 +508,7 @@ impl Slam {
         res: &mut FrameResult,
         pred: Isometry3<f64>,
         odom: Option<&Isometry3<f64>>,
+        gate_now: bool,
     ) -> Result<(), SlamError> {
         let min_in = self.cfg.tracking.min_inliers;
         let Some(last_kf) = self.last_kf else {
@@ -486,7 +539,7 @@ impl Slam {
         // centre chained from the last SLAM pose would follow the filter's pull towards
         // the SLAM and let a wrong solution walk away step by step.
         let gate = match (odom, self.last_tracked) {
-            (Some(_), Some(last)) if self.prior_gate => {
+            (Some(_), Some(last)) if self.prior_gate && gate_now => {
                 let tc = &self.cfg.tracking;
                 let moved = last.inverse() * pred;
                 let g = tc.prior_gate_growth;
@@ -687,7 +740,17 @@ impl Slam {
         view: &RgbdView<'_>,
         odom: Option<&Isometry3<f64>>,
     ) -> Result<FrameResult, SlamError> {
-        let r = self.process(view, odom)?;
+        let guess = odom.map(|&pose| OdomGuess { pose, prior: true });
+        self.process_frame_guess(view, guess.as_ref())
+    }
+
+    /// [`Slam::process_frame`] with the odometry's trust ([`Slam::process_guess`]).
+    pub fn process_frame_guess(
+        &mut self,
+        view: &RgbdView<'_>,
+        guess: Option<&OdomGuess>,
+    ) -> Result<FrameResult, SlamError> {
+        let r = self.process_guess(view, guess)?;
         if let Some(id) = r.keyframe {
             self.set_cloud(id, view);
         }

@@ -226,10 +226,62 @@ pub fn evaluate_with(
     seed: u64,
 ) -> Row {
     let motion: Arc<dyn Motion> = Arc::new(run.path());
+    let m = evaluate_motion(
+        run.world(),
+        motion,
+        mode,
+        duration_s,
+        frame_step,
+        slam_cfg,
+        fusion_cfg,
+        seed,
+    );
+    Row {
+        run,
+        mode,
+        frames: m.frames,
+        ape_slam_m: m.ape_slam_m,
+        ape_fused_m: m.ape_fused_m,
+        ape_keyframes_m: m.ape_keyframes_m,
+        result: m.result,
+    }
+}
+
+/// One motion × mode, in any world.
+pub struct MotionRow {
+    pub mode: Mode,
+    pub frames: usize,
+    pub ape_slam_m: f64,
+    pub ape_fused_m: f64,
+    pub ape_keyframes_m: f64,
+    pub result: OfflineRun,
+}
+
+impl MotionRow {
+    /// Share of the processed frames the SLAM did not track, %.
+    pub fn lost_pct(&self) -> f64 {
+        let s = &self.result.stats;
+        100.0 * (s.frames - s.tracked) as f64 / s.frames.max(1) as f64
+    }
+}
+
+/// Renders `motion` in `world` (first `duration_s` seconds, all of it if None) and runs
+/// the closed loop in `mode`.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_motion(
+    world: WorldName,
+    motion: Arc<dyn Motion>,
+    mode: Mode,
+    duration_s: Option<f64>,
+    frame_step: usize,
+    slam_cfg: &SlamConfig,
+    fusion_cfg: &FusionConfig,
+    seed: u64,
+) -> MotionRow {
     let dur = duration_s
         .unwrap_or_else(|| motion.period_s())
         .min(motion.period_s());
-    let mut frames = SimFrames::new(run.world(), motion.clone(), dur, seed);
+    let mut frames = SimFrames::new(world, motion.clone(), dur, seed);
     let (imu, wheel) = sensors(&motion, dur, seed);
     let clock: Arc<dyn viwo_core::time::Clock> = Arc::new(viwo_core::time::MonotonicClock::new());
     let mut slam = viwo_slam::Slam::new(
@@ -257,8 +309,7 @@ pub fn evaluate_with(
     )
     .unwrap();
     let gt = ground_truth(motion.as_ref(), dur);
-    Row {
-        run,
+    MotionRow {
         mode,
         frames: result.slam_trajectory.len(),
         ape_slam_m: ape_rmse(&gt, &result.slam_trajectory),
@@ -266,4 +317,25 @@ pub fn evaluate_with(
         ape_keyframes_m: ape_rmse(&gt, &result.keyframes),
         result,
     }
+}
+
+/// The random path of `seed` in `world` (viwo-sim's generator, default limits), lasting
+/// at least `seconds`.
+pub fn suite_path(world: WorldName, seconds: f64, seed: u64) -> viwo_sim::random_path::RandomPath {
+    let cfg = viwo_sim::random_path::RandomPathConfig {
+        duration_s: seconds,
+        ..Default::default()
+    };
+    viwo_sim::random_path::generate(&World::named(world), &cfg, seed).unwrap()
+}
+
+/// Value at quantile `q` ∈ [0, 1] of `v` (nearest rank), NaN if empty.
+pub fn quantile(v: &[f64], q: f64) -> f64 {
+    let mut s: Vec<f64> = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    if s.is_empty() {
+        return f64::NAN;
+    }
+    let k = ((q * s.len() as f64).ceil() as usize).clamp(1, s.len());
+    s[k - 1]
 }
