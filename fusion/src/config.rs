@@ -232,8 +232,9 @@ pub struct InitConfig {
     pub moving: bool,
     /// Window of the in-motion initialization, s (default 0.5).
     pub moving_window_s: f64,
-    /// Max. rotation rate in that window, rad/s (default 0.6: the lateral acceleration
-    /// is compensated, the lever arm and the gyro bias are not).
+    /// Max. rotation rate in that window, rad/s (default 1.0: the lateral and the lever
+    /// arm's centripetal acceleration are compensated, the angular acceleration's is
+    /// not).
     pub moving_gyro_max_rad_s: f64,
     /// Max. per-axis std of the motion-compensated accelerometer in the window, m/s²
     /// (default 1.0: vibration; more means motion the wheels do not explain).
@@ -259,7 +260,7 @@ impl Default for InitConfig {
             accel_bias_sigma_m_s2: 0.2,
             moving: true,
             moving_window_s: 0.5,
-            moving_gyro_max_rad_s: 0.6,
+            moving_gyro_max_rad_s: 1.0,
             moving_accel_std_max_m_s2: 1.0,
             moving_velocity_sigma_m_s: 0.05,
         }

@@ -169,7 +169,7 @@ pub struct Fusion {
     moving_init: bool,
     /// Wheel forward speeds (interval midpoint, m/s) while initializing, for the
     /// in-motion initialization (allocated once).
-    init_wheel: VecDeque<(i64, f64)>,
+    init_wheel: VecDeque<(i64, f64, bool)>,
     resets: u64,
     last_wheel: Option<WheelTicks>,
     wheel_last_motion_ns: Option<i64>,
@@ -619,20 +619,25 @@ impl Fusion {
         let ws = || {
             self.init_wheel
                 .iter()
-                .filter(move |(t, _)| *t >= t0 - margin && *t <= last.t_ns)
+                .filter(move |(t, _, _)| *t >= t0 - margin && *t <= last.t_ns)
+                .map(|&(t, v, _)| (t, v))
         };
-        let (&(ta, va_w), &(tb, vb_w)) = (ws().next()?, ws().last()?);
+        let ((ta, va_w), (tb, vb_w)) = (ws().next()?, ws().last()?);
         if ws().count() < 3 || last.t_ns - tb > margin || tb - ta < window_ns / 2 {
             return None;
         }
-        if ws().all(|(_, v)| v.abs() < 0.02) {
-            // Not driving: the stationary window or the timeout decide.
+        if !self
+            .init_wheel
+            .iter()
+            .any(|&(t, _, moved)| moved && t >= t0 && t <= last.t_ns)
+        {
+            // The wheels stand: the stationary window or the timeout decide.
             return None;
         }
         let a_fwd = (vb_w - va_w) / ((tb - ta) as f64 * NS);
         let speed_at = |t: i64| -> f64 {
             let mut prev = None;
-            for &(tw, v) in ws() {
+            for (tw, v) in ws() {
                 if tw >= t {
                     return match prev {
                         Some((tp, vp)) if tw > tp => {
@@ -647,6 +652,8 @@ impl Fusion {
         };
         let r_bi = self.par.geom.r_bi;
         let r_ib = r_bi.transpose();
+        // The IMU's position in base_link: it moves on a circle when the base turns.
+        let lever = -(r_bi * self.par.geom.p_ib);
         let mut n = 0usize;
         let (mut sg, mut sa) = (Vector3::zeros(), Vector3::zeros());
         let (mut sg2, mut sa2) = (Vector3::zeros(), Vector3::zeros());
@@ -656,8 +663,10 @@ impl Fusion {
             if w_base.norm() > ic.moving_gyro_max_rad_s {
                 return None;
             }
-            // Kinematic acceleration of base_link on the floor, base axes.
-            let a_kin = Vector3::new(a_fwd, speed_at(r.t_ns) * w_base.z, 0.0);
+            // Kinematic acceleration of the IMU on the floor, base axes: base_link's
+            // (forward, lateral v·ω) and the lever arm's centripetal term.
+            let a_kin = Vector3::new(a_fwd, speed_at(r.t_ns) * w_base.z, 0.0)
+                + w_base.cross(&w_base.cross(&lever));
             let a = r.accel - r_ib * a_kin;
             n += 1;
             sg += r.gyro;
@@ -882,7 +891,8 @@ impl Fusion {
                 self.init_wheel.pop_front();
             }
             let t_mid = prev.t_ns + (s.t_ns - prev.t_ns) / 2;
-            self.init_wheel.push_back((t_mid, 0.5 * (ul + ur)));
+            self.init_wheel
+                .push_back((t_mid, 0.5 * (ul + ur), dl != 0 || dr != 0));
             return Err(self.reject_now(kind, s.t_ns, RejectReason::BeforeInit));
         }
         if mode.wheel_input() {

@@ -5,7 +5,7 @@
 //!
 //! `cargo run --release -p viwo-slam --example slam_suite -- [--world loop-room]
 //! [--paths 20] [--seconds 30] [--modes viwo,vo+wheel,vo] [--step 1] [--first-seed 1]
-//! [--seeds 3,7]`
+//! [--seeds 3,7] [--verbose]`
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 #[path = "../tests/common/mod.rs"]
@@ -26,6 +26,7 @@ fn main() {
     let mut seconds = 30.0;
     let mut step = 1usize;
     let mut modes = vec![Mode::Viwo, Mode::VoWheel, Mode::Vo];
+    let mut verbose = false;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         let mut val = || args.next().unwrap_or_else(|| panic!("{a} needs a value"));
@@ -49,6 +50,8 @@ fn main() {
                     .map(|m| m.parse().expect("vo, vo+wheel or viwo"))
                     .collect()
             }
+            // the spans of lost frames of every run, on stderr
+            "--verbose" => verbose = true,
             o => panic!("unknown argument {o}"),
         }
     }
@@ -67,6 +70,15 @@ fn main() {
     for &seed in &seeds {
         let p = common::suite_path(world, seconds, seed);
         let motion: Arc<dyn Motion> = Arc::new(p.path.clone());
+        if verbose {
+            let mut t = 0.0;
+            for (k, seg) in p.segments.iter().enumerate() {
+                let upto = viwo_sim::ScriptedPath::new(&p.segments[..=k], p.start, false)
+                    .map_or(t, |q| q.period_s());
+                eprintln!("seed {seed} {t:5.1}–{upto:5.1} s: {seg:?}");
+                t = upto;
+            }
+        }
         for &mode in &modes {
             let row = common::evaluate_motion(
                 world,
@@ -90,6 +102,26 @@ fn main() {
                 row.ape_slam_m,
                 row.ape_fused_m
             );
+            if verbose {
+                // Spans of frames not tracked, s from the start.
+                let t0 = row.result.frames.first().map_or(0, |f| f.t_ns);
+                let mut spans: Vec<(f64, f64)> = Vec::new();
+                for f in &row.result.frames {
+                    if f.status == viwo_slam::TrackingStatus::Tracking {
+                        continue;
+                    }
+                    let t = (f.t_ns - t0) as f64 * 1e-9;
+                    match spans.last_mut() {
+                        Some(s) if t - s.1 < 0.2 => s.1 = t,
+                        _ => spans.push((t, t)),
+                    }
+                }
+                let txt: Vec<String> = spans
+                    .iter()
+                    .map(|(a, b)| format!("{a:.1}–{b:.1}"))
+                    .collect();
+                eprintln!("seed {seed} {}: lost at {}", mode.as_str(), txt.join(", "));
+            }
             res.push((seed, mode, row.ape_slam_m, row.ape_fused_m, row.lost_pct()));
         }
     }

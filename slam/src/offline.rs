@@ -154,6 +154,10 @@ impl OfflineRun {
     }
 }
 
+/// How far past an image time the feed looks for the filter's next output, ns (the
+/// daemon's SLAM thread takes the nearest output within the same 50 ms).
+const MAX_LOOKAHEAD_NS: i64 = 50_000_000;
+
 /// Merged IMU/encoder feed in time order (IMU first at equal stamps).
 struct Feed<'a> {
     imu: &'a [ImuInput],
@@ -194,6 +198,11 @@ impl Feed<'_> {
     /// Pushes samples until the filter gives an output stamped after `t_ns`.
     fn next_output(&mut self, f: &mut Fusion, t_ns: i64) -> Option<(i64, Isometry3<f64>)> {
         while self.i < self.imu.len() {
+            if self.imu[self.i].t_ns > t_ns + MAX_LOOKAHEAD_NS {
+                // An initializing filter has no output yet: never run it ahead of the
+                // image (its first output, seconds later, is no guess for this frame).
+                return None;
+            }
             while self.w < self.wheel.len() && self.wheel[self.w].t_ns <= self.imu[self.i].t_ns {
                 let _ = f.push_wheel(&self.wheel[self.w]);
                 self.w += 1;
