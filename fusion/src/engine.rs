@@ -1630,6 +1630,79 @@ mod tests {
         send::<Health>();
     }
 
+    /// A robot already driving straight at 0.4 m/s on a floor tilted 5° (as after a
+    /// restart in motion): the filter initializes within the 0.5 s window, not at the
+    /// 5 s timeout, level to the floor and at the wheels' speed.
+    #[test]
+    fn a_start_in_motion_initializes_from_the_wheels() {
+        let cfg = FusionConfig::default();
+        let mut f = Fusion::new(&cfg).unwrap();
+        let m_per_tick = 2.0 * std::f64::consts::PI * cfg.wheel.wheel_radius_m
+            / f64::from(cfg.wheel.ticks_per_rev);
+        let tilt = 5f64.to_radians();
+        let t0 = 1_000_000_000i64;
+        let mut out = None;
+        let mut initialized_at = None;
+        for k in 0..=200i64 {
+            let t = t0 + k * 5_000_000;
+            if k % 2 == 0 {
+                let dist = 0.4 * (k as f64 * 0.005);
+                let ticks = (dist / m_per_tick).round() as i64;
+                let _ = f.push_wheel(&WheelTicks {
+                    t_ns: t,
+                    left_ticks: ticks,
+                    right_ticks: ticks,
+                });
+            }
+            let s = ImuInput {
+                t_ns: t,
+                gyro_rad_s: [0.0; 3],
+                // pitched nose-down by 5° (the default mount has no rotation)
+                accel_m_s2: [-9.80665 * tilt.sin(), 0.0, 9.80665 * tilt.cos()],
+            };
+            out = f.push_imu(&s).unwrap();
+            if out.is_some() && initialized_at.is_none() {
+                initialized_at = Some(t - t0);
+            }
+        }
+        let out = out.unwrap();
+        let h = f.health();
+        assert!(h.moving_init && !h.stationary_init);
+        let at = initialized_at.unwrap();
+        assert!(at <= 700_000_000, "initialized after {at} ns");
+        let (_, pitch, _) = out.orientation.euler_angles();
+        assert!(
+            (pitch.abs() - tilt).abs() < 0.5f64.to_radians(),
+            "pitch {}°",
+            pitch.to_degrees()
+        );
+        let v = out.linear_velocity_m_s;
+        assert!((v.x - 0.4).abs() < 0.03 && v.y.abs() < 0.03, "{v:?}");
+    }
+
+    /// Without the in-motion initialization the same start waits for the timeout.
+    #[test]
+    fn a_start_in_motion_waits_for_the_timeout_without_it() {
+        let mut cfg = FusionConfig::default();
+        cfg.init.moving = false;
+        let mut f = Fusion::new(&cfg).unwrap();
+        for k in 0..=400i64 {
+            let t = 1_000_000_000 + k * 5_000_000;
+            let ticks = k * 6;
+            let _ = f.push_wheel(&WheelTicks {
+                t_ns: t,
+                left_ticks: ticks,
+                right_ticks: ticks,
+            });
+            let s = ImuInput {
+                t_ns: t,
+                gyro_rad_s: [0.0; 3],
+                accel_m_s2: [0.0, 0.0, 9.80665],
+            };
+            assert!(f.push_imu(&s).unwrap().is_none(), "initialized at {k}");
+        }
+    }
+
     #[test]
     fn stationary_start_initializes_with_the_gyro_bias() {
         let cfg = FusionConfig {
