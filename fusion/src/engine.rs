@@ -622,7 +622,7 @@ impl Fusion {
                 .filter(move |(t, _, _)| *t >= t0 - margin && *t <= last.t_ns)
                 .map(|&(t, v, _)| (t, v))
         };
-        let ((ta, va_w), (tb, vb_w)) = (ws().next()?, ws().last()?);
+        let ((ta, va_w), (tb, vb_w)) = (ws().next()?, ws().next_back()?);
         if ws().count() < 3 || last.t_ns - tb > margin || tb - ta < window_ns / 2 {
             return None;
         }

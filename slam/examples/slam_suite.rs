@@ -164,7 +164,12 @@ fn main() {
         let worse: Vec<u64> = seeds
             .iter()
             .copied()
-            .filter(|&s| !(ape(s, Mode::Viwo) <= ape(s, Mode::VoWheel)))
+            // NaN (a diverged run) counts as worse.
+            .filter(|&s| {
+                ape(s, Mode::Viwo).partial_cmp(&ape(s, Mode::VoWheel))
+                    != Some(std::cmp::Ordering::Less)
+                    && ape(s, Mode::Viwo) != ape(s, Mode::VoWheel)
+            })
             .collect();
         println!();
         println!(
