@@ -6,7 +6,9 @@
 //!
 //! 1. the IMU and encoder samples up to the image time go into the filter;
 //! 2. the filter's `odom_combined` at the image time (interpolated between its two
-//!    outputs around it) is the motion guess of [`Slam::process_frame`];
+//!    outputs around it) is the motion guess of [`Slam::process_frame_guess`]; it gates
+//!    the camera only once the filter is anchored to the map and sure of its pose
+//!    ([`OdomGuess::from_filter`], the daemon's rule too);
 //! 3. a tracked SLAM pose (`T_map_camera` with its covariance) goes back into the filter
 //!    as an absolute visual update, stamped at the image time — the paper's loop.
 //!
@@ -28,7 +30,7 @@ use crate::camera::{Intrinsics, RgbdView};
 use crate::dataset::Dataset;
 use crate::error::SlamError;
 use crate::geometry::interpolate;
-use crate::slam::{LinkEvent, Slam, SlamStats, TrackingStatus};
+use crate::slam::{LinkEvent, OdomGuess, Slam, SlamStats, TrackingStatus};
 
 /// Frames of a run, read one at a time into caller buffers (a dataset on disk, or a
 /// renderer in the tests).
@@ -152,6 +154,10 @@ impl OfflineRun {
     }
 }
 
+/// How far past an image time the feed looks for the filter's next output, ns (the
+/// daemon's SLAM thread takes the nearest output within the same 50 ms).
+const MAX_LOOKAHEAD_NS: i64 = 50_000_000;
+
 /// Merged IMU/encoder feed in time order (IMU first at equal stamps).
 struct Feed<'a> {
     imu: &'a [ImuInput],
@@ -192,6 +198,11 @@ impl Feed<'_> {
     /// Pushes samples until the filter gives an output stamped after `t_ns`.
     fn next_output(&mut self, f: &mut Fusion, t_ns: i64) -> Option<(i64, Isometry3<f64>)> {
         while self.i < self.imu.len() {
+            if self.imu[self.i].t_ns > t_ns + MAX_LOOKAHEAD_NS {
+                // An initializing filter has no output yet: never run it ahead of the
+                // image (its first output, seconds later, is no guess for this frame).
+                return None;
+            }
             while self.w < self.wheel.len() && self.wheel[self.w].t_ns <= self.imu[self.i].t_ns {
                 let _ = f.push_wheel(&self.wheel[self.w]);
                 self.w += 1;
@@ -302,7 +313,13 @@ pub fn run(
             rgb: &rgb,
             depth: &depth,
         };
-        let r = slam.process_frame(&view, odom.as_ref())?;
+        // Whether the guess may gate the camera: the filter's newest state (at most one
+        // IMU period after the image) decides, by the rule the daemon uses too.
+        let guess = odom.map(|pose| match f.output() {
+            Some(o) => OdomGuess::from_filter(pose, o.anchored, &o.pose_covariance),
+            None => OdomGuess { pose, prior: false },
+        });
+        let r = slam.process_frame_guess(&view, guess.as_ref())?;
         out.frame_ms
             .push(r.timings.extract_ms + r.timings.track_ms + r.timings.backend_ms);
         out.links.extend(r.links.iter().copied());
