@@ -32,12 +32,10 @@ fn data(name: &str) -> Option<PathBuf> {
 
 /// (tracked %, APE RMSE of the SLAM trajectory in m, the summary) of a run.
 fn eval(dir: &Path) -> (f64, f64, String) {
-    let out_dir = std::env::temp_dir().join(format!("viwo-tum-{}", std::process::id()));
+    let name = dir.file_name().unwrap().to_string_lossy().to_string();
+    let out_dir = std::env::temp_dir().join(format!("viwo-tum-{}-{name}", std::process::id()));
     std::fs::create_dir_all(&out_dir).unwrap();
-    let est = out_dir.join(format!(
-        "{}.tum",
-        dir.file_name().unwrap().to_string_lossy()
-    ));
+    let est = out_dir.join(format!("{name}.tum"));
     let out = Command::new(env!("CARGO_BIN_EXE_viwo"))
         .args(["eval", "slam", "--camera", "tum-fr1", "--mode", "vo", "-q"])
         .arg("--dataset")
@@ -90,7 +88,7 @@ fn fr1_rpy_first_8_s_as_published() {
     let (tracked, rmse, out) = eval(&dir);
     assert!(out.contains("from 240 of the 240 frames"), "{out}");
     assert!(tracked >= 97.0, "tracked {tracked} %");
-    assert!(rmse < 0.06, "APE {rmse} m");
+    assert!(rmse < 0.05, "APE {rmse} m");
 }
 
 #[test]

@@ -375,6 +375,7 @@ fn run_camera_only(
     progress: &mut dyn FnMut(usize, usize) -> ControlFlow<()>,
 ) -> Result<OfflineRun, SlamError> {
     slam.set_prior_gate(false);
+    slam.set_motion_gate(true);
     let step = opts.frame_step.max(1);
     let mut total = frames.len().div_ceil(step);
     if let Some(m) = opts.max_frames {

@@ -181,6 +181,9 @@ pub struct Slam {
     cfg: SlamConfig,
     /// The odometry guess gates the visual solution (see [`Slam::set_prior_gate`]).
     prior_gate: bool,
+    /// Without odometry, the constant-velocity prediction gates the frame after a
+    /// tracked one (see [`Slam::set_motion_gate`]).
+    motion_gate: bool,
     k: Intrinsics,
     t_base_cam: Isometry3<f64>,
     tracker: Tracker,
@@ -226,6 +229,10 @@ const MAP_ODOM_RESYNC_DEG: f64 = 20.0;
 
 /// The prior gate never widens beyond this, m …
 const PRIOR_GATE_MAX_M: f64 = 0.5;
+/// The constant-velocity gate of a camera without odometry: translation, m …
+const MOTION_GATE_M: f64 = 0.05;
+/// … and rotation, deg.
+const MOTION_GATE_DEG: f64 = 10.0;
 /// Keyframes matched by descriptor alone when guided tracking fails or is weak.
 const RECOVERY_KEYFRAMES: usize = 3;
 /// … and deg: the gyro keeps the heading to a fraction of a degree while lost.
@@ -284,6 +291,7 @@ impl Slam {
             lost_frames: 0,
             t_map_odom: Isometry3::identity(),
             prior_gate: true,
+            motion_gate: false,
             localized: false,
             frames_since_reloc_try: u32::MAX / 2,
             local_dirty: true,
@@ -370,6 +378,15 @@ impl Slam {
     /// The camera.
     pub fn intrinsics(&self) -> &Intrinsics {
         &self.k
+    }
+
+    /// Whether a camera without odometry is gated by its own constant-velocity
+    /// prediction in the frame after a tracked one (default `false`; on for the
+    /// camera-only `vo` of [`crate::offline`], where no other sensor bounds a jump).
+    /// Off where odometry is expected and only missing for a while (a filter still
+    /// initializing): there the frames before it arrive are not gated at all.
+    pub fn set_motion_gate(&mut self, on: bool) {
+        self.motion_gate = on;
     }
 
     /// Whether the odometry given to [`Slam::process_frame`] is a prior that gates the
@@ -582,6 +599,23 @@ impl Slam {
                         .min(PRIOR_GATE_MAX_DEG.to_radians()),
                 })
             }
+            // The camera alone: its constant-velocity prediction gates the frame right
+            // after a tracked one. A hand-held camera does not jump 5 cm or 10° away from
+            // its motion within a frame time; a PnP solution that does has locked onto
+            // blur or a repeated pattern (measured on TUM fr1_rpy: single-frame jumps of
+            // 0.10–0.16 m at 30–64 inliers). After a lost frame nothing gates, so a
+            // wrong prediction cannot keep the camera lost.
+            // Fixed bounds: scaled with the time since the last frame they were measured
+            // worse on fr1_rpy at every 2nd and 3rd frame (0.053 → 0.064, 0.055 → 0.26 m).
+            (None, Some(_))
+                if self.motion_gate && self.lost_frames == 0 && self.velocity.is_some() =>
+            {
+                Some(Gate {
+                    centre: pred,
+                    max_m: MOTION_GATE_M,
+                    max_rad: MOTION_GATE_DEG.to_radians(),
+                })
+            }
             _ => None,
         };
         let mut tracked = self.tracker.track_with_prior(&pred, wide, gate);
@@ -596,14 +630,15 @@ impl Slam {
                 self.t_map_odom = Isometry3::identity();
             }
         }
-        if tracked.as_ref().is_none_or(|t| t.inliers < 2 * min_in) {
+        if tracked.is_none() {
             // Guided matching needs a guess within its search window; a fast motion,
             // blur or a step of several frames leaves it without one. Match the recent
-            // keyframes by descriptor alone (no guess), and track again from the pose
-            // that gives, if it explains more than the guided solution.
+            // keyframes by descriptor alone (no window) and track again from the pose
+            // that gives. Only for a lost frame: replacing a weak guided solution by
+            // this one was measured worse on the simulator's repeated textures (loop
+            // room, viwo: 0.027 → 0.19 m) and no better on TUM fr1_rpy.
             if let Some(g) = self.recover_pose(&pred, gate)
                 && let Some(tr) = self.tracker.track_with_prior(&g, false, gate)
-                && tracked.as_ref().is_none_or(|t| tr.inliers > t.inliers)
             {
                 self.stats.recoveries += 1;
                 tracked = Some(tr);

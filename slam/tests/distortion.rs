@@ -133,9 +133,9 @@ fn keypoints_are_undistorted_with_the_lens_model() {
         100.0 * tracked_without
     );
     assert!(tracked_with > 0.97, "tracked {:.1} %", 100.0 * tracked_with);
-    assert!(with < 0.03, "APE with the lens model {with} m");
+    assert!(with < 0.01, "APE with the lens model {with} m");
     assert!(
-        without > 1.5 * with,
+        without > 3.0 * with,
         "the lens model made no difference: {with} m with, {without} m without"
     );
 }
