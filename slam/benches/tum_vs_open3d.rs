@@ -83,7 +83,10 @@ fn fmt(v: Option<f64>) -> String {
     v.map_or("–".into(), |x| format!("{x:.4}"))
 }
 
-fn open3d(ds: &Dataset, py: &Path) -> Result<(Vec<(i64, Isometry3<f64>)>, f64, usize), String> {
+/// Open3D's chained trajectory, its ms per call and its failed calls.
+type Open3dRun = (Vec<(i64, Isometry3<f64>)>, f64, usize);
+
+fn open3d(ds: &Dataset, py: &Path) -> Result<Open3dRun, String> {
     use std::io::Write;
     let k = ds.intrinsics;
     let mut child = std::process::Command::new(py)

@@ -272,11 +272,18 @@ impl Extractor {
                 // test that rejects most pixels of a noisy real image.
                 let (a, b, c, d) = (px(0), px(4), px(8), px(12));
                 let (hi_t, lo_t) = (p + t, p - t);
-                let (ba, bb, bc, bd) = (a > hi_t, b > hi_t, c > hi_t, d > hi_t);
-                let (da, db, dc, dd) = (a < lo_t, b < lo_t, c < lo_t, d < lo_t);
-                if !((ba && bb) || (bb && bc) || (bc && bd) || (bd && ba))
-                    && !((da && db) || (db && dc) || (dc && dd) || (dd && da))
-                {
+                // 4-bit masks in circle order; a pair of neighbours is a bit set in both
+                // the mask and the mask rotated by one.
+                let bright = u8::from(a > hi_t)
+                    | u8::from(b > hi_t) << 1
+                    | u8::from(c > hi_t) << 2
+                    | u8::from(d > hi_t) << 3;
+                let dark = u8::from(a < lo_t)
+                    | u8::from(b < lo_t) << 1
+                    | u8::from(c < lo_t) << 2
+                    | u8::from(d < lo_t) << 3;
+                let pair = |m: u8| m & ((m << 1 | m >> 3) & 0xF) != 0;
+                if !pair(bright) && !pair(dark) {
                     continue;
                 }
                 let mut mb: u32 = 0;
