@@ -102,6 +102,40 @@ fn config_parses_with_defaults_and_rejects_unknown_keys() {
     assert!(err.to_string().contains("unknown field `devcie`"), "{err}");
     let err = toml::from_str::<V4l2Config>("format = \"h264\"").unwrap_err();
     assert!(err.to_string().contains("unknown variant `h264`"), "{err}");
+
+    // A calibrated lens: coefficients and what they mean (default plumb_bob).
+    let cfg: V4l2Config = toml::from_str(
+        r#"
+        [intrinsics]
+        fx = 600.0
+        fy = 600.0
+        cx = 320.0
+        cy = 240.0
+        distortion = [0.1, -0.2, 0.001, 0.0, 0.05]
+        distortion_model = "inverse_brown_conrady"
+        "#,
+    )
+    .unwrap();
+    let i = cfg.intrinsics.unwrap();
+    assert_eq!(i.distortion, [0.1, -0.2, 0.001, 0.0, 0.05]);
+    assert_eq!(
+        i.distortion_model,
+        viwo_bus::DistortionModel::InverseBrownConrady
+    );
+    let cfg: V4l2Config =
+        toml::from_str("[intrinsics]\nfx = 600.0\nfy = 600.0\ncx = 320.0\ncy = 240.0\n").unwrap();
+    assert_eq!(
+        cfg.intrinsics.unwrap().distortion_model,
+        viwo_bus::DistortionModel::PlumbBob
+    );
+    let err = toml::from_str::<V4l2Config>(
+        "[intrinsics]\nfx = 1.0\nfy = 1.0\ncx = 1.0\ncy = 1.0\ndistortion_model = \"fisheye\"\n",
+    )
+    .unwrap_err();
+    assert!(
+        err.to_string().contains("unknown variant `fisheye`"),
+        "{err}"
+    );
 }
 
 #[test]
