@@ -30,7 +30,7 @@ use crate::camera::{Intrinsics, RgbdView};
 use crate::dataset::Dataset;
 use crate::error::SlamError;
 use crate::geometry::interpolate;
-use crate::slam::{LinkEvent, OdomGuess, Slam, SlamStats, TrackingStatus};
+use crate::slam::{FrameResult, LinkEvent, OdomGuess, Slam, SlamStats, TrackingStatus};
 
 /// Frames of a run, read one at a time into caller buffers (a dataset on disk, or a
 /// renderer in the tests).
@@ -90,6 +90,15 @@ pub struct OfflineOptions {
     pub max_frames: Option<usize>,
 }
 
+impl OfflineOptions {
+    /// The frame step and how many of `n` frames a run processes.
+    fn frames_of(&self, n: usize) -> (usize, usize) {
+        let step = self.frame_step.max(1);
+        let total = n.div_ceil(step);
+        (step, self.max_frames.map_or(total, |m| total.min(m)))
+    }
+}
+
 impl Default for OfflineOptions {
     fn default() -> Self {
         OfflineOptions {
@@ -145,6 +154,40 @@ pub struct FrameLog {
 }
 
 impl OfflineRun {
+    /// An empty run of `mode` with room for `total` frames.
+    fn with_capacity(mode: Mode, total: usize) -> OfflineRun {
+        OfflineRun {
+            mode,
+            slam_trajectory: Vec::with_capacity(total),
+            fused_trajectory: Vec::with_capacity(total),
+            keyframes: Vec::new(),
+            links: Vec::new(),
+            stats: SlamStats::default(),
+            visual_accepted: 0,
+            visual_rejected: 0,
+            frames: Vec::with_capacity(total),
+            frame_ms: Vec::with_capacity(total),
+            interrupted: false,
+        }
+    }
+
+    /// Records what the SLAM reported for the frame at `t_ns` (with the guess it had).
+    fn record_frame(&mut self, t_ns: i64, r: &FrameResult, odom: Option<Isometry3<f64>>) {
+        self.frame_ms
+            .push(r.timings.extract_ms + r.timings.track_ms + r.timings.backend_ms);
+        self.links.extend(r.links.iter().copied());
+        self.frames.push(FrameLog {
+            t_ns,
+            status: r.status,
+            inliers: r.inliers,
+            odom,
+            jumped: r.jumped,
+        });
+        if let Some(p) = r.pose_map_base {
+            self.slam_trajectory.push((t_ns, p));
+        }
+    }
+
     /// Loop closures accepted into the graph.
     pub fn loops_accepted(&self) -> usize {
         self.links
@@ -269,24 +312,8 @@ pub fn run(
         i: 0,
         w: 0,
     };
-    let step = opts.frame_step.max(1);
-    let mut total = frames.len().div_ceil(step);
-    if let Some(m) = opts.max_frames {
-        total = total.min(m);
-    }
-    let mut out = OfflineRun {
-        mode,
-        slam_trajectory: Vec::with_capacity(total),
-        fused_trajectory: Vec::with_capacity(total),
-        keyframes: Vec::new(),
-        links: Vec::new(),
-        stats: SlamStats::default(),
-        visual_accepted: 0,
-        visual_rejected: 0,
-        frames: Vec::with_capacity(total),
-        frame_ms: Vec::with_capacity(total),
-        interrupted: false,
-    };
+    let (step, total) = opts.frames_of(frames.len());
+    let mut out = OfflineRun::with_capacity(mode, total);
     let (mut rgb, mut depth) = (Vec::new(), Vec::new());
     let mut before: Option<(i64, Isometry3<f64>)> = None;
     for done in 0..total {
@@ -320,16 +347,7 @@ pub fn run(
             None => OdomGuess { pose, prior: false },
         });
         let r = slam.process_frame_guess(&view, guess.as_ref())?;
-        out.frame_ms
-            .push(r.timings.extract_ms + r.timings.track_ms + r.timings.backend_ms);
-        out.links.extend(r.links.iter().copied());
-        out.frames.push(FrameLog {
-            t_ns: t,
-            status: r.status,
-            inliers: r.inliers,
-            odom,
-            jumped: r.jumped,
-        });
+        out.record_frame(t, &r, odom);
         if r.status == TrackingStatus::Tracking
             && let Some(p) = r.pose_map_camera
         {
@@ -339,9 +357,6 @@ pub fn run(
                 covariance: Some(r.covariance),
                 reset: r.jumped,
             });
-        }
-        if let Some(p) = r.pose_map_base {
-            out.slam_trajectory.push((t, p));
         }
         if let Some((tn, p)) = feed.next_output(&mut f, t) {
             // The filter's frame is the map once anchored; T_map_odom carries what the
@@ -376,24 +391,8 @@ fn run_camera_only(
 ) -> Result<OfflineRun, SlamError> {
     slam.set_prior_gate(false);
     slam.set_motion_gate(true);
-    let step = opts.frame_step.max(1);
-    let mut total = frames.len().div_ceil(step);
-    if let Some(m) = opts.max_frames {
-        total = total.min(m);
-    }
-    let mut out = OfflineRun {
-        mode: Mode::Vo,
-        slam_trajectory: Vec::with_capacity(total),
-        fused_trajectory: Vec::new(),
-        keyframes: Vec::new(),
-        links: Vec::new(),
-        stats: SlamStats::default(),
-        visual_accepted: 0,
-        visual_rejected: 0,
-        frames: Vec::with_capacity(total),
-        frame_ms: Vec::with_capacity(total),
-        interrupted: false,
-    };
+    let (step, total) = opts.frames_of(frames.len());
+    let mut out = OfflineRun::with_capacity(Mode::Vo, total);
     let (mut rgb, mut depth) = (Vec::new(), Vec::new());
     for done in 0..total {
         let t = frames.read(done * step, &mut rgb, &mut depth)?;
@@ -403,19 +402,7 @@ fn run_camera_only(
             depth: &depth,
         };
         let r = slam.process_frame(&view, None)?;
-        out.frame_ms
-            .push(r.timings.extract_ms + r.timings.track_ms + r.timings.backend_ms);
-        out.links.extend(r.links.iter().copied());
-        out.frames.push(FrameLog {
-            t_ns: t,
-            status: r.status,
-            inliers: r.inliers,
-            odom: None,
-            jumped: r.jumped,
-        });
-        if let Some(p) = r.pose_map_base {
-            out.slam_trajectory.push((t, p));
-        }
+        out.record_frame(t, &r, None);
         if progress(done + 1, total).is_break() {
             out.interrupted = done + 1 < total;
             break;
