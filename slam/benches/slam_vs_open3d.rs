@@ -13,10 +13,11 @@
 
 #[path = "../tests/common/mod.rs"]
 mod common;
+mod open3d;
 
 use std::sync::Arc;
 
-use nalgebra::{Isometry3, Matrix4, Translation3, UnitQuaternion};
+use nalgebra::Isometry3;
 use viwo_sim::dataset::{DatasetSpec, TrajectorySource, generate};
 use viwo_sim::motion::Motion;
 use viwo_sim::runs::ScriptedRun;
@@ -53,14 +54,6 @@ for f in frames:
     print(f[0], *pose.reshape(-1))
 print("ms_per_frame", 1000.0 * spent / max(1, len(frames) - 1), "failures", fails)
 "##;
-
-fn python() -> Option<std::path::PathBuf> {
-    if let Some(p) = std::env::var_os("VIWO_PYTHON") {
-        return Some(p.into());
-    }
-    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/pyenv/bin/python");
-    p.is_file().then_some(p)
-}
 
 fn main() {
     let run = ScriptedRun::SPath;
@@ -120,7 +113,7 @@ fn main() {
         ours.1
     );
 
-    let Some(py) = python() else {
+    let Some(py) = open3d::python() else {
         println!("Open3D: no project venv (scripts/setup.sh, or set VIWO_PYTHON): skipped");
         return;
     };
@@ -153,27 +146,13 @@ fn main() {
         return;
     }
     let text = String::from_utf8_lossy(&o.stdout);
-    let mut o3d = Vec::new();
-    let (mut o3d_ms, mut fails) = (f64::NAN, 0);
-    for l in text.lines() {
-        let v: Vec<&str> = l.split_whitespace().collect();
-        if v.first() == Some(&"ms_per_frame") {
-            o3d_ms = v[1].parse().unwrap();
-            fails = v[3].parse().unwrap();
-            continue;
-        }
-        let t_ns = viwo_slam::dataset::parse_stamp_ns(v[0]).unwrap();
-        let m: Vec<f64> = v[1..17].iter().map(|x| x.parse().unwrap()).collect();
-        let m4 = Matrix4::from_row_slice(&m);
-        let r =
-            nalgebra::Rotation3::from_matrix_unchecked(m4.fixed_view::<3, 3>(0, 0).into_owned());
-        let c0c = Isometry3::from_parts(
-            Translation3::new(m4[(0, 3)], m4[(1, 3)], m4[(2, 3)]),
-            UnitQuaternion::from_rotation_matrix(&r),
-        );
-        // Camera motion in the first camera's frame → base_link in the first base frame.
-        o3d.push((t_ns, tbc * c0c * tbc.inverse()));
-    }
+    let (chained, o3d_ms, fails) =
+        open3d::parse_output(&text, |t| viwo_slam::dataset::parse_stamp_ns(t).unwrap());
+    // Camera motion in the first camera's frame → base_link in the first base frame.
+    let o3d: Vec<(i64, Isometry3<f64>)> = chained
+        .into_iter()
+        .map(|(t, c0c)| (t, tbc * c0c * tbc.inverse()))
+        .collect();
     let theirs = common::ape_rmse(&gt, &o3d);
     println!(
         "| Open3D RGB-D odometry (hybrid) | {} | {:.4} | {:.2} | {fails} |",

@@ -5,7 +5,8 @@
 //! own), frames tracked, ms per frame.
 //!
 //! `cargo bench -p viwo-slam --bench tum_vs_open3d [-- DIR... [--camera tum-fr1|…|FILE.toml]
-//! [--split S]]` — default: the sequences in `../shared/datasets/tum_rgbd`.
+//! [--split S]]` — default: the sequences in `../shared/datasets/tum_rgbd` (a relative DIR is
+//! taken from `slam/`, where cargo runs benches: pass an absolute path).
 //!
 //! Open3D (`$VIWO_PYTHON`, else `target/pyenv` from `scripts/setup.sh`) runs
 //! frame-to-frame `compute_rgbd_odometry` (hybrid term, default pyramid) chained, on the
@@ -17,12 +18,14 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use nalgebra::{Isometry3, Matrix4, Translation3, UnitQuaternion};
+use nalgebra::Isometry3;
 use viwo_eval::Trajectory;
 use viwo_eval::metrics::{SyncOptions, evaluate_ape_translation_se3_or_origin_sync};
 use viwo_slam::dataset::{CameraPreset, Dataset};
 use viwo_slam::offline::{self, OfflineOptions, SensorStreams};
 use viwo_slam::{Slam, SlamConfig};
+
+mod open3d;
 
 const OPEN3D: &str = r##"
 import sys, time
@@ -52,14 +55,6 @@ for f in pairs:
 print("ms_per_frame", 1000.0 * spent / max(1, len(pairs) - 1), "failures", fails)
 "##;
 
-fn python() -> Option<PathBuf> {
-    if let Some(p) = std::env::var_os("VIWO_PYTHON") {
-        return Some(p.into());
-    }
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/pyenv/bin/python");
-    p.is_file().then_some(p)
-}
-
 fn traj(name: &str, v: &[(i64, Isometry3<f64>)]) -> Trajectory {
     Trajectory::from_stamped_isometries(name, v)
 }
@@ -86,7 +81,7 @@ fn fmt(v: Option<f64>) -> String {
 /// Open3D's chained trajectory, its ms per call and its failed calls.
 type Open3dRun = (Vec<(i64, Isometry3<f64>)>, f64, usize);
 
-fn open3d(ds: &Dataset, py: &Path) -> Result<Open3dRun, String> {
+fn run_open3d(ds: &Dataset, py: &Path) -> Result<Open3dRun, String> {
     use std::io::Write;
     let k = ds.intrinsics;
     let mut child = std::process::Command::new(py)
@@ -124,28 +119,10 @@ fn open3d(ds: &Dataset, py: &Path) -> Result<Open3dRun, String> {
             .unwrap_or("")
             .to_string());
     }
-    let (mut out, mut ms, mut fails) = (Vec::new(), f64::NAN, 0);
-    for l in String::from_utf8_lossy(&o.stdout).lines() {
-        let v: Vec<&str> = l.split_whitespace().collect();
-        if v.first() == Some(&"ms_per_frame") {
-            ms = v[1].parse().unwrap();
-            fails = v[3].parse().unwrap();
-            continue;
-        }
-        let t_ns: i64 = v[0].parse().unwrap();
-        let m: Vec<f64> = v[1..17].iter().map(|x| x.parse().unwrap()).collect();
-        let m4 = Matrix4::from_row_slice(&m);
-        let r =
-            nalgebra::Rotation3::from_matrix_unchecked(m4.fixed_view::<3, 3>(0, 0).into_owned());
-        out.push((
-            t_ns,
-            Isometry3::from_parts(
-                Translation3::new(m4[(0, 3)], m4[(1, 3)], m4[(2, 3)]),
-                UnitQuaternion::from_rotation_matrix(&r),
-            ),
-        ));
-    }
-    Ok((out, ms, fails))
+    Ok(open3d::parse_output(
+        &String::from_utf8_lossy(&o.stdout),
+        |t| t.parse().unwrap(),
+    ))
 }
 
 fn main() {
@@ -173,7 +150,7 @@ fn main() {
         "| sequence | method | frames | tracked | APE RMSE (m) | after {split_s} s (m) | ms/frame |"
     );
     println!("|---|---|---|---|---|---|---|");
-    let py = python();
+    let py = open3d::python();
     for dir in dirs {
         let name = dir.file_name().unwrap().to_string_lossy().to_string();
         let mut ds = Dataset::open_tum(&dir, &camera).unwrap();
@@ -213,7 +190,7 @@ fn main() {
             );
             continue;
         };
-        match open3d(&ds, py) {
+        match run_open3d(&ds, py) {
             Ok((est, o_ms, fails)) => println!(
                 "| {name} | Open3D RGB-D odometry (hybrid) | {} | {} failed | {} | {} | {o_ms:.2} |",
                 est.len(),
