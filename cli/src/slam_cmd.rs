@@ -486,13 +486,15 @@ fn summary(
     writeln!(
         out,
         "frames: {}, tracked {} ({:.1} %), lost {}, relocalizations {}, recovered by \
-         descriptor matching {}",
+         descriptor matching {}, by dense alignment {}, placed by dense alignment alone {}",
         s.frames,
         s.tracked,
         pct(s.tracked),
         s.lost,
         s.relocalizations,
-        s.recoveries
+        s.recoveries,
+        s.dense_recoveries,
+        s.dense_tracked
     )?;
     writeln!(
         out,

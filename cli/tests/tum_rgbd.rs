@@ -87,7 +87,7 @@ fn fr1_rpy_first_8_s_as_published() {
     };
     let (tracked, rmse, out) = eval(&dir);
     assert!(out.contains("from 240 of the 240 frames"), "{out}");
-    assert!(tracked >= 97.0, "tracked {tracked} %");
+    assert!(tracked >= 99.0, "tracked {tracked} %");
     assert!(rmse < 0.05, "APE {rmse} m");
 }
 
@@ -101,6 +101,7 @@ fn fr1_plant_19_as_published() {
     // 19 ground-truth poses interpolated at the depth stamps, 16 ms from the colour
     // ones: every pose pairs within TUM's 20 ms.
     assert!(out.contains("(19 pairs"), "{out}");
-    assert!(tracked >= 60.0, "tracked {tracked} %");
-    assert!(rmse < 0.05, "APE {rmse} m");
+    // Six of the frames are blurred swings that only dense alignment places.
+    assert!(tracked >= 100.0, "tracked {tracked} %");
+    assert!(rmse < 0.04, "APE {rmse} m");
 }

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
+use crate::dense::DenseConfig;
 use crate::features::FeatureConfig;
 use crate::frontend::TrackerConfig;
 use crate::graph::GraphConfig;
@@ -75,6 +76,8 @@ pub struct SlamConfig {
     pub features: FeatureConfig,
     /// Frame-to-map tracking and keyframes.
     pub tracking: TrackerConfig,
+    /// Dense alignment when the features give no pose.
+    pub dense: DenseConfig,
     /// Loop closure and proximity links.
     pub loop_closure: LoopConfig,
     /// Pose graph optimization.
@@ -96,6 +99,7 @@ impl Default for SlamConfig {
             cloud_voxel_m: 0.02,
             features: FeatureConfig::default(),
             tracking: TrackerConfig::default(),
+            dense: DenseConfig::default(),
             loop_closure: LoopConfig::default(),
             graph: GraphConfig::default(),
             memory: MemoryConfig::default(),
@@ -179,6 +183,9 @@ impl SlamConfig {
         }
         if t.local_map_keyframes == 0 {
             bad("tracking.local_map_keyframes", "must be ≥ 1");
+        }
+        for (k, m) in self.dense.problems() {
+            bad(k, m);
         }
         let l = &self.loop_closure;
         if !(l.threshold > 0.0 && l.threshold < 1.0) {

@@ -11,6 +11,7 @@ use viwo_core::time::Clock;
 use crate::camera::{Intrinsics, RgbdView};
 use crate::config::{SlamConfig, SlamMode};
 use crate::db::{CloudPoint, MapDb, NodeData, StoredNode};
+use crate::dense::{DenseAligner, DenseFrame, DenseResult};
 use crate::error::SlamError;
 use crate::features::hamming;
 use crate::frontend::{Correspondence, Gate, Lcg, MapPoint, Tracker, solve_pose};
@@ -164,6 +165,11 @@ pub struct SlamStats {
     /// Frames whose pose came from descriptor matching against the newest keyframes
     /// after guided matching failed or was weak.
     pub recoveries: u64,
+    /// Frames tracked on features again from the pose of dense alignment, after guided
+    /// and descriptor matching failed.
+    pub dense_recoveries: u64,
+    /// Frames placed by dense alignment alone (blurred, too few corners).
+    pub dense_tracked: u64,
 }
 
 #[derive(Debug, Clone)]
@@ -174,6 +180,19 @@ struct Node {
     data: Option<Arc<NodeData>>,
     /// Belongs to the loaded map (localization mode): fixed, never saved again.
     from_map: bool,
+}
+
+/// The reference frame of dense alignment: the last tracked frame's grey and depth as
+/// delivered (its pyramid is built only when a later frame needs it).
+#[derive(Debug, Default)]
+struct DenseRef {
+    gray: Vec<u8>,
+    depth: Vec<u16>,
+    /// `T_map_camera`; `None` before the first tracked frame.
+    pose: Option<Isometry3<f64>>,
+    /// `frame` holds the pyramid of `gray`/`depth` (or of a densely placed frame).
+    built: bool,
+    frame: DenseFrame,
 }
 
 /// The SLAM system.
@@ -213,6 +232,13 @@ pub struct Slam {
     stats: SlamStats,
     rng: Lcg,
     scores: HashMap<u64, f64>,
+    dense: DenseAligner,
+    /// The last tracked frame, the reference of dense alignment.
+    dense_ref: DenseRef,
+    /// The current frame's pyramid (built only when dense alignment runs).
+    dense_cur: DenseFrame,
+    /// Frames in a row placed by dense alignment alone.
+    dense_chain: usize,
 }
 
 impl std::fmt::Debug for Slam {
@@ -298,6 +324,10 @@ impl Slam {
             stats: SlamStats::default(),
             rng: Lcg::new(11),
             scores: HashMap::new(),
+            dense: DenseAligner::new(cfg.dense.clone(), k),
+            dense_ref: DenseRef::default(),
+            dense_cur: DenseFrame::default(),
+            dense_chain: 0,
             cfg,
             k,
             t_base_cam,
@@ -507,7 +537,7 @@ impl Slam {
         if self.cfg.mode == SlamMode::Localization {
             self.localization_step(&mut res, pred, odom)?;
         } else {
-            self.mapping_step(&mut res, pred, odom, gate_now)?;
+            self.mapping_step(&mut res, view, pred, odom, gate_now)?;
         }
         let t3 = self.now_ms();
         if let (Some(a), Some(b), Some(c)) = (t0, t1, t3) {
@@ -554,6 +584,7 @@ impl Slam {
     fn mapping_step(
         &mut self,
         res: &mut FrameResult,
+        view: &RgbdView<'_>,
         pred: Isometry3<f64>,
         odom: Option<&Isometry3<f64>>,
         gate_now: bool,
@@ -570,6 +601,7 @@ impl Slam {
                 res.covariance = self.min_covariance();
                 self.last_pose = Some(pred);
                 self.last_tracked = Some(pred);
+                self.keep_dense_ref(view, pred);
                 if let (Some(a), Some(b)) = (tb, self.now_ms()) {
                     res.timings.backend_ms = b - a;
                 }
@@ -644,6 +676,39 @@ impl Slam {
                 tracked = Some(tr);
             }
         }
+        if tracked.is_none()
+            && self.cfg.dense.enabled
+            && self.dense_chain < self.cfg.dense.max_chain
+            && let Some(d) = self.dense_align(view, &pred)
+            && gate.is_none_or(|g| {
+                let dd = g.centre.inverse() * d.pose;
+                dd.translation.vector.norm() <= g.max_m && dd.rotation.angle() <= g.max_rad
+            })
+        {
+            // Corners smeared by blur or a swing too fast for the search window: the
+            // images still agree densely. Features again from that pose when they can
+            // (a feature pose joins the map); else the dense pose alone, for a few
+            // frames, chained frame to frame and never a keyframe.
+            if let Some(tr) = self.tracker.track_with_prior(&d.pose, false, gate) {
+                self.stats.dense_recoveries += 1;
+                tracked = Some(tr);
+            } else {
+                self.stats.dense_tracked += 1;
+                self.dense_chain += 1;
+                self.lost_frames = 0;
+                res.status = TrackingStatus::Tracking;
+                res.pose_map_camera = Some(d.pose);
+                res.covariance = d.covariance + self.min_covariance();
+                res.inliers = 0;
+                self.last_pose = Some(d.pose);
+                self.last_tracked = Some(d.pose);
+                // The current pyramid is the next reference.
+                std::mem::swap(&mut self.dense_ref.frame, &mut self.dense_cur);
+                self.dense_ref.pose = Some(d.pose);
+                self.dense_ref.built = true;
+                return Ok(());
+            }
+        }
         let tb = self.now_ms();
         match tracked {
             Some(tr) => {
@@ -714,6 +779,10 @@ impl Slam {
                         n.weight = n.weight.saturating_add(1);
                     }
                 }
+                self.dense_chain = 0;
+                if let Some(p) = self.last_pose {
+                    self.keep_dense_ref(view, p);
+                }
             }
             None => {
                 self.lost_frames += 1;
@@ -744,6 +813,34 @@ impl Slam {
             res.timings.backend_ms = b - a;
         }
         Ok(())
+    }
+
+    /// Keeps the frame just tracked (delivered grey and depth) as the reference of
+    /// dense alignment, at `T_map_camera` `pose`.
+    fn keep_dense_ref(&mut self, view: &RgbdView<'_>, pose: Isometry3<f64>) {
+        if !self.cfg.dense.enabled {
+            return;
+        }
+        let r = &mut self.dense_ref;
+        r.gray.clear();
+        r.gray.extend_from_slice(self.tracker.gray());
+        r.depth.clear();
+        r.depth.extend_from_slice(view.depth);
+        r.pose = Some(pose);
+        r.built = false;
+    }
+
+    /// Dense alignment of the current frame to the reference from `pred`.
+    fn dense_align(&mut self, view: &RgbdView<'_>, pred: &Isometry3<f64>) -> Option<DenseResult> {
+        let r = &mut self.dense_ref;
+        let ref_pose = r.pose?;
+        if !r.built {
+            self.dense.frame(&r.gray, &r.depth, &mut r.frame);
+            r.built = true;
+        }
+        self.dense
+            .frame(self.tracker.gray(), view.depth, &mut self.dense_cur);
+        self.dense.align(&r.frame, &ref_pose, &self.dense_cur, pred)
     }
 
     /// `T_map_camera` from descriptor matching (no search window) against the newest

@@ -10,93 +10,15 @@ mod common;
 
 use std::sync::Arc;
 
-use nalgebra::Isometry3;
 use viwo_sim::motion::Motion;
 use viwo_sim::runs::ScriptedRun;
 use viwo_slam::offline::{self, FrameSource, OfflineOptions, SensorStreams};
-use viwo_slam::{Distortion, Intrinsics, Slam, SlamConfig, SlamError};
-
-const FR1: [f64; 5] = [0.2624, -0.9531, -0.0054, 0.0026, 1.1633];
-
-/// The pinhole frames of `inner` as a lens with `lens` would see them; `model` is what
-/// the SLAM is told.
-struct Distorted {
-    inner: common::SimFrames,
-    lens: Intrinsics,
-    model: Intrinsics,
-    /// Ideal pixel of every observed pixel of `lens`.
-    map: Vec<[f32; 2]>,
-    rgb: Vec<u8>,
-    depth: Vec<u16>,
-}
-
-impl Distorted {
-    fn new(inner: common::SimFrames, told: bool) -> Distorted {
-        let pin = inner.intrinsics();
-        let lens = Intrinsics {
-            distortion: Distortion::PlumbBob(FR1),
-            ..pin
-        };
-        let map = lens.undistortion_map().unwrap();
-        Distorted {
-            inner,
-            lens,
-            model: if told { lens } else { pin },
-            map,
-            rgb: Vec::new(),
-            depth: Vec::new(),
-        }
-    }
-}
-
-impl FrameSource for Distorted {
-    fn intrinsics(&self) -> Intrinsics {
-        self.model
-    }
-    fn t_base_cam(&self) -> Isometry3<f64> {
-        self.inner.t_base_cam()
-    }
-    fn len(&self) -> usize {
-        self.inner.len()
-    }
-    fn read(
-        &mut self,
-        i: usize,
-        rgb: &mut Vec<u8>,
-        depth: &mut Vec<u16>,
-    ) -> Result<i64, SlamError> {
-        let t = self.inner.read(i, &mut self.rgb, &mut self.depth)?;
-        let (w, h) = (self.lens.width as usize, self.lens.height as usize);
-        rgb.clear();
-        rgb.resize(w * h * 3, 0);
-        depth.clear();
-        depth.resize(w * h, 0);
-        for (o, [u, v]) in self.map.iter().enumerate() {
-            let (u, v) = (f64::from(*u), f64::from(*v));
-            if u < 0.0 || v < 0.0 || u > (w - 2) as f64 || v > (h - 2) as f64 {
-                continue;
-            }
-            // Colour bilinear, depth nearest (no mixing across depth edges).
-            let (x0, y0) = (u.floor() as usize, v.floor() as usize);
-            let (fx, fy) = (u - x0 as f64, v - y0 as f64);
-            for c in 0..3 {
-                let p = |x: usize, y: usize| f64::from(self.rgb[(y * w + x) * 3 + c]);
-                let val = p(x0, y0) * (1.0 - fx) * (1.0 - fy)
-                    + p(x0 + 1, y0) * fx * (1.0 - fy)
-                    + p(x0, y0 + 1) * (1.0 - fx) * fy
-                    + p(x0 + 1, y0 + 1) * fx * fy;
-                rgb[o * 3 + c] = val.round() as u8;
-            }
-            depth[o] = self.depth[v.round() as usize * w + u.round() as usize];
-        }
-        Ok(t)
-    }
-}
+use viwo_slam::{Slam, SlamConfig};
 
 fn run(told: bool, seconds: f64) -> (f64, f64) {
     let motion: Arc<dyn Motion> = Arc::new(ScriptedRun::SPath.path());
     let inner = common::SimFrames::new(ScriptedRun::SPath.world(), motion.clone(), seconds, 1);
-    let mut frames = Distorted::new(inner, told);
+    let mut frames = common::Distorted::new(inner, told);
     let mut slam = Slam::new(
         SlamConfig::default(),
         frames.intrinsics(),
