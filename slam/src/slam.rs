@@ -220,6 +220,8 @@ pub struct Slam {
     /// The camera's last tracked motion (`T_prev_cur` over ns): the constant-velocity
     /// guess when no odometry is given.
     velocity: Option<(Isometry3<f64>, i64)>,
+    /// Time and `T_map_camera` of the last tracked frame (the velocity's start).
+    last_tracked_frame: Option<(i64, Isometry3<f64>)>,
     /// `T_map_camera` of the last tracked frame (the prior gate's reference).
     last_tracked: Option<Isometry3<f64>>,
     last_kf: Option<u64>,
@@ -259,6 +261,9 @@ const PRIOR_GATE_MAX_M: f64 = 0.5;
 const MOTION_GATE_M: f64 = 0.05;
 /// … and rotation, deg.
 const MOTION_GATE_DEG: f64 = 10.0;
+/// The constant-velocity motion is measured over at most this gap between tracked
+/// frames, ns.
+const VELOCITY_MAX_GAP_NS: i64 = 300_000_000;
 /// Keyframes matched by descriptor alone when guided tracking fails or is weak.
 const RECOVERY_KEYFRAMES: usize = 3;
 /// … and deg: the gyro keeps the heading to a fraction of a degree while lost.
@@ -310,6 +315,7 @@ impl Slam {
             next_id: 1,
             last_pose: None,
             last_frame: None,
+            last_tracked_frame: None,
             velocity: None,
             last_tracked: None,
             last_kf: None,
@@ -569,12 +575,21 @@ impl Slam {
         res.map_to_odom = self.t_map_odom;
         if let Some(p) = res.pose_map_camera {
             let tracked = res.status == TrackingStatus::Tracking;
-            if let Some((t0, p0, true)) = self.last_frame
-                && tracked
-                && !res.jumped
-                && view.t_ns > t0
-            {
-                self.velocity = Some((p0.inverse() * p, view.t_ns - t0));
+            // The velocity spans from the last *tracked* frame, across a lost one in
+            // between: kept from before the loss it is stale, its gate refuses the
+            // next frame, and tracking alternates tracked / lost (measured on fr1_rpy at
+            // every 2nd frame: half the frames lost in a row of 60). Too long a gap and
+            // there is no velocity (nor gate) until two frames track again.
+            if tracked && !res.jumped {
+                self.velocity = match self.last_tracked_frame {
+                    Some((t0, p0)) if view.t_ns > t0 && view.t_ns - t0 <= VELOCITY_MAX_GAP_NS => {
+                        Some((p0.inverse() * p, view.t_ns - t0))
+                    }
+                    _ => None,
+                };
+            }
+            if tracked {
+                self.last_tracked_frame = Some((view.t_ns, p));
             }
             self.last_frame = Some((view.t_ns, p, tracked));
         }
