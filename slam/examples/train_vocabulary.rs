@@ -3,8 +3,11 @@
 //! loop-room or twin-rooms runs the tests evaluate loop closure on), FAST + BRIEF as the
 //! SLAM extracts them, 12 branches × 3 levels.
 //!
-//! `cargo run --release -p viwo-slam --example train_vocabulary [-- OUT.bin]`
-//! (default: `slam/vocab/orb256_k12_l3.bin`).
+//! `cargo run --release -p viwo-slam --example train_vocabulary [-- OUT.bin] [--tum DIR]...`
+//! (default: `slam/vocab/orb256_k12_l3.bin`). `--tum DIR` adds every frame of a TUM RGB-D
+//! folder (real images; repeatable) to the rendered ones (`--no-rendered`: real ones
+//! only): a vocabulary for real cameras,
+//! loaded with `[slam.loop_closure] vocabulary = "FILE"`.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 #[path = "../tests/common/mod.rs"]
@@ -14,16 +17,47 @@ use std::sync::Arc;
 
 use viwo_sim::motion::Motion;
 use viwo_sim::runs::ScriptedRun;
+use viwo_slam::dataset::{CameraPreset, Dataset};
 use viwo_slam::features::{Extractor, FeatureConfig};
 use viwo_slam::offline::FrameSource;
 use viwo_slam::vocabulary::Vocabulary;
 
 fn main() {
-    let out = std::env::args().nth(1).unwrap_or_else(|| {
-        concat!(env!("CARGO_MANIFEST_DIR"), "/vocab/orb256_k12_l3.bin").to_string()
-    });
+    let mut out = concat!(env!("CARGO_MANIFEST_DIR"), "/vocab/orb256_k12_l3.bin").to_string();
+    let mut tum = Vec::new();
+    let mut rendered = true;
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            "--tum" => tum.push(std::path::PathBuf::from(args.next().expect("--tum DIR"))),
+            "--no-rendered" => rendered = false,
+            o => out = o.to_string(),
+        }
+    }
     let mut docs = Vec::new();
-    for run in [ScriptedRun::DefaultLoop, ScriptedRun::Corridor] {
+    for dir in &tum {
+        let mut ds = Dataset::open_tum(dir, &"tum-fr1".parse::<CameraPreset>().unwrap()).unwrap();
+        let k = ds.intrinsics();
+        let mut ex = Extractor::new(
+            FeatureConfig::default(),
+            k.width as usize,
+            k.height as usize,
+        );
+        let (mut rgb, mut depth) = (Vec::new(), Vec::new());
+        let (mut kps, mut descs) = (Vec::new(), Vec::new());
+        for i in 0..ds.len() {
+            ds.read(i, &mut rgb, &mut depth).unwrap();
+            ex.extract(&rgb, &mut kps, &mut descs);
+            docs.push(descs.clone());
+        }
+        eprintln!("{}: {} frames", dir.display(), ds.len());
+    }
+    let runs = if rendered {
+        vec![ScriptedRun::DefaultLoop, ScriptedRun::Corridor]
+    } else {
+        Vec::new()
+    };
+    for run in runs {
         let motion: Arc<dyn Motion> = Arc::new(run.path());
         let mut frames = common::SimFrames::new(run.world(), motion.clone(), motion.period_s(), 99);
         let k = frames.intrinsics();

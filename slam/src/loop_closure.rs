@@ -45,6 +45,10 @@ pub struct LoopConfig {
     /// accumulate, which RTAB-Map avoids by making a node every second. Geometric
     /// verification, the prior gate and the optimizer check still decide.
     pub standout_sigma: f64,
+    /// A vocabulary file (`examples/train_vocabulary.rs` writes one) instead of the
+    /// shipped one (default none; RTAB-Map's `Kp/DictionaryPath`). A saved map's words
+    /// belong to the vocabulary it was made with.
+    pub vocabulary: Option<std::path::PathBuf>,
 }
 
 impl Default for LoopConfig {
@@ -61,6 +65,7 @@ impl Default for LoopConfig {
             gate_sigma: 5.0,
             gate_floor_m: 0.3,
             standout_sigma: 3.0,
+            vocabulary: None,
         }
     }
 }

@@ -305,7 +305,10 @@ impl Slam {
         let tracker = Tracker::new(cfg.tracking.clone(), cfg.features.clone(), k);
         let mut s = Slam {
             tracker,
-            voc: Vocabulary::shipped()?,
+            voc: match &cfg.loop_closure.vocabulary {
+                Some(p) => Vocabulary::load(p)?,
+                None => Vocabulary::shipped()?,
+            },
             index: InvertedIndex::default(),
             bayes: BayesFilter::new(),
             graph: PoseGraph::default(),

@@ -35,6 +35,16 @@ impl Vocabulary {
         Vocabulary::from_bytes(SHIPPED)
     }
 
+    /// A vocabulary file written by [`Vocabulary::to_bytes`]; errors name the file.
+    pub fn load(path: &std::path::Path) -> Result<Vocabulary, SlamError> {
+        let b = std::fs::read(path).map_err(|source| SlamError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Vocabulary::from_bytes(&b)
+            .map_err(|e| SlamError::Vocabulary(format!("{}: {e}", path.display())))
+    }
+
     /// Number of words.
     pub fn words(&self) -> usize {
         self.idf.len()
@@ -291,4 +301,28 @@ fn kmajority(data: &[Descriptor], k: usize, rng: &mut Lcg) -> Vec<(Descriptor, V
     }
     out.retain(|(_, m)| !m.is_empty());
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_vocabulary_file_loads_and_a_bad_one_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let good = dir.path().join("voc.bin");
+        std::fs::write(&good, Vocabulary::shipped().unwrap().to_bytes()).unwrap();
+        let v = Vocabulary::load(&good).unwrap();
+        assert_eq!(v.words(), Vocabulary::shipped().unwrap().words());
+        let bad = dir.path().join("not-a-voc.bin");
+        std::fs::write(&bad, b"hello").unwrap();
+        let e = Vocabulary::load(&bad).unwrap_err().to_string();
+        assert!(
+            e.contains("not-a-voc.bin") && e.contains("bad magic"),
+            "{e}"
+        );
+        let missing = dir.path().join("missing.bin");
+        let e = Vocabulary::load(&missing).unwrap_err().to_string();
+        assert!(e.contains("missing.bin"), "{e}");
+    }
 }
