@@ -5,7 +5,10 @@
 //!
 //! `cargo run --release -p viwo-slam --example slam_suite -- [--world loop-room]
 //! [--paths 20] [--seconds 30] [--modes viwo,vo+wheel,vo] [--step 1] [--first-seed 1]
-//! [--seeds 3,7] [--verbose]`
+//! [--seeds 3,7] [--config SLAM.toml] [--verbose]`
+//!
+//! `--config` takes the keys of the daemon's `[slam]` section (a file with a `[slam]`
+//! table works too), to measure a setting over the whole suite.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 #[path = "../tests/common/mod.rs"]
@@ -27,6 +30,7 @@ fn main() {
     let mut step = 1usize;
     let mut modes = vec![Mode::Viwo, Mode::VoWheel, Mode::Vo];
     let mut verbose = false;
+    let mut slam = SlamConfig::default();
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         let mut val = || args.next().unwrap_or_else(|| panic!("{a} needs a value"));
@@ -50,13 +54,21 @@ fn main() {
                     .map(|m| m.parse().expect("vo, vo+wheel or viwo"))
                     .collect()
             }
+            "--config" => {
+                let path = val();
+                let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+                let v: toml::Value =
+                    toml::from_str(&text).unwrap_or_else(|e| panic!("{path}: {e}"));
+                let table = v.get("slam").cloned().unwrap_or(v);
+                slam = table.try_into().unwrap_or_else(|e| panic!("{path}: {e}"));
+            }
             // the spans of lost frames of every run, on stderr
             "--verbose" => verbose = true,
             o => panic!("unknown argument {o}"),
         }
     }
     let seeds = seeds.unwrap_or_else(|| (first..first + paths).collect());
-    let (slam, fusion) = (SlamConfig::default(), FusionConfig::default());
+    let fusion = FusionConfig::default();
     println!(
         "world {world}, {} paths of ≥ {seconds} s, frame step {step}",
         seeds.len()
