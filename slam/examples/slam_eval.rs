@@ -4,7 +4,7 @@
 //! ground truth, rendered on the fly from viwo-sim.
 //!
 //! `cargo run --release -p viwo-slam --example slam_eval [-- RUN... [--mode MODE]
-//! [--seconds S] [--step N] [--seeds A-B] [--no-dense]]`
+//! [--seconds S] [--step N] [--seeds A-B] [--no-dense] [--config SLAM.toml]]`
 //!
 //! `--seeds A-B` renders and simulates each run with every seed from A to B (sensor
 //! noise, rendering noise) and adds the median and worst rows: one seed of a run is one
@@ -44,6 +44,19 @@ fn main() {
             // the filter's 2D mode ([fusion.planar]) for every mode of the table
             "--planar" => fusion.planar.enabled = true,
             "--no-dense" => slam.dense.enabled = false,
+            // the keys of the daemon's [slam] section (or a file with a [slam] table)
+            "--config" => {
+                let path = args.next().expect("--config SLAM.toml");
+                let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+                let v: toml::Value =
+                    toml::from_str(&text).unwrap_or_else(|e| panic!("{path}: {e}"));
+                slam = v
+                    .get("slam")
+                    .cloned()
+                    .unwrap_or(v)
+                    .try_into()
+                    .unwrap_or_else(|e| panic!("{path}: {e}"));
+            }
             "--seeds" => {
                 let v = args.next().expect("--seeds A-B");
                 let (a, b) = v.split_once('-').unwrap_or((&v, &v));

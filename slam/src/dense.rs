@@ -27,6 +27,10 @@ use crate::camera::Intrinsics;
 pub struct DenseConfig {
     /// Align densely when the features give no pose (default true).
     pub enabled: bool,
+    /// Also when an odometry guess is given (default false: then the filter carries
+    /// the frames the features lose on IMU and wheels; measured on the rendered
+    /// corridor, `viwo`, three seeds: median APE 0.21 m without, 0.33 m with).
+    pub with_odometry: bool,
     /// Coarsest pyramid level, 0 = full resolution (default 4: 40×30 at 640×480).
     pub coarsest_level: usize,
     /// Finest pyramid level aligned (default 1: 320×240).
@@ -49,6 +53,7 @@ impl Default for DenseConfig {
     fn default() -> Self {
         DenseConfig {
             enabled: true,
+            with_odometry: false,
             coarsest_level: 4,
             finest_level: 1,
             max_iterations: 10,

@@ -619,7 +619,7 @@ impl Slam {
                 res.covariance = self.min_covariance();
                 self.last_pose = Some(pred);
                 self.last_tracked = Some(pred);
-                self.keep_dense_ref(view, pred);
+                self.keep_dense_ref(view, pred, odom.is_some());
                 if let (Some(a), Some(b)) = (tb, self.now_ms()) {
                     res.timings.backend_ms = b - a;
                 }
@@ -696,6 +696,7 @@ impl Slam {
         }
         if tracked.is_none()
             && self.cfg.dense.enabled
+            && (odom.is_none() || self.cfg.dense.with_odometry)
             && self.dense_chain < self.cfg.dense.max_chain
             && let Some(d) = self.dense_align(view, &pred)
             && gate.is_none_or(|g| {
@@ -799,7 +800,7 @@ impl Slam {
                 }
                 self.dense_chain = 0;
                 if let Some(p) = self.last_pose {
-                    self.keep_dense_ref(view, p);
+                    self.keep_dense_ref(view, p, odom.is_some());
                 }
             }
             None => {
@@ -835,8 +836,8 @@ impl Slam {
 
     /// Keeps the frame just tracked (delivered grey and depth) as the reference of
     /// dense alignment, at `T_map_camera` `pose`.
-    fn keep_dense_ref(&mut self, view: &RgbdView<'_>, pose: Isometry3<f64>) {
-        if !self.cfg.dense.enabled {
+    fn keep_dense_ref(&mut self, view: &RgbdView<'_>, pose: Isometry3<f64>, odom: bool) {
+        if !self.cfg.dense.enabled || (odom && !self.cfg.dense.with_odometry) {
             return;
         }
         let r = &mut self.dense_ref;
