@@ -18,7 +18,7 @@ use std::sync::Arc;
 use viwo_sim::motion::Motion;
 use viwo_sim::runs::ScriptedRun;
 use viwo_slam::dataset::{CameraPreset, Dataset};
-use viwo_slam::features::{Extractor, FeatureConfig};
+use viwo_slam::features::{Descriptor, Extractor, FeatureConfig};
 use viwo_slam::offline::FrameSource;
 use viwo_slam::vocabulary::Vocabulary;
 
@@ -37,19 +37,7 @@ fn main() {
     let mut docs = Vec::new();
     for dir in &tum {
         let mut ds = Dataset::open_tum(dir, &"tum-fr1".parse::<CameraPreset>().unwrap()).unwrap();
-        let k = ds.intrinsics();
-        let mut ex = Extractor::new(
-            FeatureConfig::default(),
-            k.width as usize,
-            k.height as usize,
-        );
-        let (mut rgb, mut depth) = (Vec::new(), Vec::new());
-        let (mut kps, mut descs) = (Vec::new(), Vec::new());
-        for i in 0..ds.len() {
-            ds.read(i, &mut rgb, &mut depth).unwrap();
-            ex.extract(&rgb, &mut kps, &mut descs);
-            docs.push(descs.clone());
-        }
+        add_docs(&mut ds, 1, &mut docs);
         eprintln!("{}: {} frames", dir.display(), ds.len());
     }
     let runs = if rendered {
@@ -60,19 +48,7 @@ fn main() {
     for run in runs {
         let motion: Arc<dyn Motion> = Arc::new(run.path());
         let mut frames = common::SimFrames::new(run.world(), motion.clone(), motion.period_s(), 99);
-        let k = frames.intrinsics();
-        let mut ex = Extractor::new(
-            FeatureConfig::default(),
-            k.width as usize,
-            k.height as usize,
-        );
-        let (mut rgb, mut depth) = (Vec::new(), Vec::new());
-        let (mut kps, mut descs) = (Vec::new(), Vec::new());
-        for i in (0..frames.len()).step_by(20) {
-            frames.read(i, &mut rgb, &mut depth).unwrap();
-            ex.extract(&rgb, &mut kps, &mut descs);
-            docs.push(descs.clone());
-        }
+        add_docs(&mut frames, 20, &mut docs);
         eprintln!("{run}: {} frames", docs.len());
     }
     let n: usize = docs.iter().map(Vec::len).sum();
@@ -85,4 +61,22 @@ fn main() {
         voc.words(),
         bytes.len()
     );
+}
+
+/// The descriptors of every `step`-th frame of `src`, one document per frame, extracted
+/// as the SLAM extracts them.
+fn add_docs(src: &mut dyn FrameSource, step: usize, docs: &mut Vec<Vec<Descriptor>>) {
+    let k = src.intrinsics();
+    let mut ex = Extractor::new(
+        FeatureConfig::default(),
+        k.width as usize,
+        k.height as usize,
+    );
+    let (mut rgb, mut depth) = (Vec::new(), Vec::new());
+    let (mut kps, mut descs) = (Vec::new(), Vec::new());
+    for i in (0..src.len()).step_by(step) {
+        src.read(i, &mut rgb, &mut depth).unwrap();
+        ex.extract(&rgb, &mut kps, &mut descs);
+        docs.push(descs.clone());
+    }
 }

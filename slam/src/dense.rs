@@ -14,8 +14,6 @@
 //! the lens model once per frame, at the finest level aligned, so projection stays
 //! the pinhole one of the rest of the SLAM.
 
-use std::ops::Not;
-
 use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
@@ -226,7 +224,7 @@ impl DenseAligner {
             // Delivered pixel of every ideal pixel of the finest level.
             let s = (1usize << fl) as f64;
             let r = &self.raw[fl];
-            self.map = Some(k.distortion.is_none().not().then(|| {
+            self.map = Some((!k.distortion.is_none()).then(|| {
                 let mut m = Vec::with_capacity(r.w * r.h);
                 for y in 0..r.h {
                     for x in 0..r.w {
