@@ -429,6 +429,16 @@ pub struct VisualConfig {
     /// Absolute mode: the anchoring (first) pose is used with its σ times this
     /// (default 2.0), so a first frame that is an outlier is pulled back by the next ones.
     pub anchor_inflation: f64,
+    /// Absolute mode: how far the map's roll and pitch may be off gravity after an
+    /// initialization without a standstill (in motion, timeout), deg (default 0.5; 0 =
+    /// the map is level). The SLAM's first keyframe takes the filter's tilt, which an
+    /// initialization in motion knows less well than a standstill does; this σ, added
+    /// about the world's horizontal axes to every visual pose, leaves the tilt to the
+    /// accelerometer. Without it the poses held the wrong tilt, and the accelerometer's
+    /// gravity error went into the bias estimate, where it turned with the robot (the
+    /// generalization suite's seed 19: horizontal bias 0.2 m/s² off after a turn in
+    /// place, the heading 2° off, 137 of 477 visual poses gated, 8 % of frames lost).
+    pub map_tilt_sigma_deg: f64,
     /// Absolute mode: after this many consecutive gated poses the filter re-anchors to
     /// the map (default 3; 0 = never). Single-frame outliers are independent, so three in
     /// a row mean the filter (or the frame it anchored on) is wrong, not the poses.
@@ -450,6 +460,7 @@ impl Default for VisualConfig {
             delta_rotation_sigma_rel: 0.02,
             max_delta_gap_s: 0.3,
             anchor_inflation: 2.0,
+            map_tilt_sigma_deg: 0.5,
             reanchor_after_rejections: 3,
             restart_chain_after_rejections: 3,
         }
@@ -836,6 +847,7 @@ impl FusionConfig {
             ("wheel.speed_noise_rel", self.wheel.speed_noise_rel),
             ("wheel.yaw_rate_noise_rel", self.wheel.yaw_rate_noise_rel),
             ("slip.min_hold_s", self.slip.min_hold_s),
+            ("visual.map_tilt_sigma_deg", self.visual.map_tilt_sigma_deg),
             ("slip.speed_sigma_rel", self.slip.speed_sigma_rel),
             ("slip.yaw_rate_sigma_rel", self.slip.yaw_rate_sigma_rel),
             (

@@ -79,6 +79,10 @@ struct Aux {
     planar_z0: f64,
     /// Newest gyro reading used (for the output twist), rad/s.
     gyro: Vector3<f64>,
+    /// How far the visual map's roll/pitch may be off gravity, rad: the map takes the
+    /// filter's tilt when it anchors, known well only after a standstill
+    /// (`visual.map_tilt_sigma_deg`).
+    map_tilt_sigma_rad: f64,
 }
 
 impl Default for Aux {
@@ -94,6 +98,7 @@ impl Default for Aux {
             kin_input: (0.0, 0.0),
             planar_z0: 0.0,
             gyro: Vector3::zeros(),
+            map_tilt_sigma_rad: 0.0,
         }
     }
 }
@@ -807,6 +812,11 @@ impl Fusion {
         }
         let mut aux = Aux {
             gyro: last.gyro,
+            map_tilt_sigma_rad: if stationary {
+                0.0
+            } else {
+                par.cfg.visual.map_tilt_sigma_deg.to_radians()
+            },
             ..Aux::default()
         };
         aux.planar_z0 = (x.p + x.q.to_rotation_matrix() * geom.p_ib).z;
@@ -1369,7 +1379,20 @@ fn apply(
                     return Status::Rejected(RejectReason::Numerical, 0.0);
                 };
                 let nis = y.dot(&chol.solve(&y));
-                let z = (y[0] / s[(0, 0)].sqrt(), y[1] / s[(1, 1)].sqrt());
+                // A slipping wheel reads more motion than the base makes (spinning on a
+                // smooth floor, a skid-steer turn). Wheels that read less — standing
+                // still while the state moves — are evidence against the state, whose
+                // speed drifts with a wrong accelerometer bias: counting them as slip
+                // de-weighted the one sensor that holds the speed (measured on the
+                // generalization suite: a turn in place ended with the state at
+                // 0.9 m/s forward while the wheels read 0).
+                let v_wheel = y[0] + vb.x;
+                let z_speed = if v_wheel * y[0] > 0.0 {
+                    y[0] / s[(0, 0)].sqrt()
+                } else {
+                    0.0
+                };
+                let z = (z_speed, y[1] / s[(1, 1)].sqrt());
                 let level = update_slip(&cfg.slip, &mut cur.aux, rec.t_eff, z);
                 if cur.aux.slip.active {
                     r_used *= cfg.slip.deweight_factor;
@@ -1528,6 +1551,7 @@ fn apply_visual_pose(
         cur.aux.planar_z0 = (cur.x.p + cur.x.q.to_rotation_matrix() * par.geom.p_ib).z;
         return outcome_status(o);
     }
+    let cov = with_map_tilt(par, cur, &cov);
     let (y, jac, r) = models::visual_pose(&cur.x, layout, &par.geom, gyro, pose, &cov);
     let o = eskf::update(&mut cur.x, &mut cur.p, layout, &y, &jac, &r, par.gate_pose);
     match o {
@@ -1535,6 +1559,26 @@ fn apply_visual_pose(
         _ => cur.aux.pose_rejections_in_row += 1,
     }
     outcome_status(o)
+}
+
+/// `cov` (a visual pose's, rotation in camera axes) plus the map's tilt uncertainty
+/// about the world's x and y axes (`visual.map_tilt_sigma_deg`, after an initialization
+/// without a standstill).
+fn with_map_tilt(par: &Params, cur: &Core, cov: &Matrix6<f64>) -> Matrix6<f64> {
+    let s = cur.aux.map_tilt_sigma_rad;
+    if s <= 0.0 {
+        return *cov;
+    }
+    let (_, r_c) = models::camera_pose(&cur.x, &par.geom);
+    let tilt = Matrix3::from_diagonal(&Vector3::new(s * s, s * s, 0.0));
+    let mut out = *cov;
+    let add = r_c.transpose() * tilt * r_c;
+    for a in 0..3 {
+        for b in 0..3 {
+            out[(3 + a, 3 + b)] += add[(a, b)];
+        }
+    }
+    out
 }
 
 /// Moves the filter's world frame onto the visual map: the yaw and position that make

@@ -70,3 +70,89 @@ fn random_paths_do_not_diverge_and_viwo_is_not_worse_than_vo_wheel() {
         );
     }
 }
+
+/// Seed 12 of the suite turns in place for 4.5 s next to the island, then drives a metre
+/// straight. The filter's horizontal accelerometer bias is not yet known there (it
+/// initialized in motion); the wheels, reading 0 in the turn, were counted as slipping
+/// and de-weighted, the state's speed ran to 0.9 m/s, and the prior gate then refused
+/// the camera for the whole straight (9.5 % of the frames lost, APE 0.52 m).
+#[test]
+fn a_turn_in_place_without_a_known_bias_keeps_the_wheels_and_the_camera() {
+    let world = WorldName::LoopRoom;
+    let seed = 12;
+    let p = common::suite_path(world, 30.0, seed);
+    let motion: Arc<dyn Motion> = Arc::new(p.path.clone());
+    let viwo = common::evaluate_motion(
+        world,
+        motion,
+        Mode::Viwo,
+        Some(22.0),
+        2,
+        &SlamConfig::default(),
+        &FusionConfig::default(),
+        seed,
+    );
+    println!(
+        "seed {seed}: viwo APE SLAM {:.4} m, fused {:.4} m, {:.1} % lost",
+        viwo.ape_slam_m,
+        viwo.ape_fused_m,
+        viwo.lost_pct()
+    );
+    assert!(
+        viwo.lost_pct() <= 2.0,
+        "seed {seed}: viwo lost {:.1} % of the frames",
+        viwo.lost_pct()
+    );
+    assert!(
+        viwo.ape_slam_m <= 0.05,
+        "seed {seed}: viwo APE {} m",
+        viwo.ape_slam_m
+    );
+}
+
+/// Seed 19 starts in motion: the map's first keyframe takes the filter's tilt of then.
+/// Visual poses that held that tilt as exact pushed the accelerometer's gravity error into
+/// its bias estimate, which turned with the robot in the next turns in place: the heading
+/// 2° off and poses gated (`visual.map_tilt_sigma_deg = 0`: over these 32 s 33 of 466
+/// rejected and 1.5 % of the frames lost; over the whole path 137 of 477 and 8.3 %).
+#[test]
+fn a_map_begun_in_motion_does_not_pin_the_filters_tilt() {
+    let world = WorldName::LoopRoom;
+    let seed = 19;
+    let p = common::suite_path(world, 30.0, seed);
+    let motion: Arc<dyn Motion> = Arc::new(p.path.clone());
+    let viwo = common::evaluate_motion(
+        world,
+        motion,
+        Mode::Viwo,
+        Some(32.0),
+        2,
+        &SlamConfig::default(),
+        &FusionConfig::default(),
+        seed,
+    );
+    let r = &viwo.result;
+    println!(
+        "seed {seed}: viwo APE SLAM {:.4} m, {:.1} % lost, visual poses {} applied / {} rejected",
+        viwo.ape_slam_m,
+        viwo.lost_pct(),
+        r.visual_accepted,
+        r.visual_rejected
+    );
+    assert!(
+        viwo.lost_pct() <= 2.0,
+        "seed {seed}: viwo lost {:.1} % of the frames",
+        viwo.lost_pct()
+    );
+    assert!(
+        r.visual_rejected * 20 <= r.visual_accepted,
+        "seed {seed}: {} visual poses rejected, {} applied",
+        r.visual_rejected,
+        r.visual_accepted
+    );
+    assert!(
+        viwo.ape_slam_m <= 0.05,
+        "seed {seed}: viwo APE {} m",
+        viwo.ape_slam_m
+    );
+}
