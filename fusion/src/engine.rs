@@ -812,7 +812,8 @@ impl Fusion {
         }
         let mut aux = Aux {
             gyro: last.gyro,
-            map_tilt_sigma_rad: if stationary {
+            // Without the IMU nothing but the map tells the tilt.
+            map_tilt_sigma_rad: if stationary || !par.mode.uses_imu() {
                 0.0
             } else {
                 par.cfg.visual.map_tilt_sigma_deg.to_radians()
