@@ -429,9 +429,9 @@ pub struct VisualConfig {
     /// Absolute mode: the anchoring (first) pose is used with its σ times this
     /// (default 2.0), so a first frame that is an outlier is pulled back by the next ones.
     pub anchor_inflation: f64,
-    /// Absolute mode: how far the map's roll and pitch may be off gravity after an
-    /// initialization without a standstill (in motion, timeout), deg (default 0.5; 0 =
-    /// the map is level). The SLAM's first keyframe takes the filter's tilt, which an
+    /// Absolute mode, with the IMU in the filter: how far the map's roll and pitch may be
+    /// off gravity after an initialization without a standstill (in motion, timeout),
+    /// deg (default 0.5; 0 = the map is level). The SLAM's first keyframe takes the filter's tilt, which an
     /// initialization in motion knows less well than a standstill does; this σ, added
     /// about the world's horizontal axes to every visual pose, leaves the tilt to the
     /// accelerometer. Without it the poses held the wrong tilt, and the accelerometer's
