@@ -1573,12 +1573,8 @@ fn with_map_tilt(par: &Params, cur: &Core, cov: &Matrix6<f64>) -> Matrix6<f64> {
     let (_, r_c) = models::camera_pose(&cur.x, &par.geom);
     let tilt = Matrix3::from_diagonal(&Vector3::new(s * s, s * s, 0.0));
     let mut out = *cov;
-    let add = r_c.transpose() * tilt * r_c;
-    for a in 0..3 {
-        for b in 0..3 {
-            out[(3 + a, 3 + b)] += add[(a, b)];
-        }
-    }
+    let mut rot = out.fixed_view_mut::<3, 3>(3, 3);
+    rot += r_c.transpose() * tilt * r_c;
     out
 }
 

@@ -71,6 +71,23 @@ fn random_paths_do_not_diverge_and_viwo_is_not_worse_than_vo_wheel() {
     }
 }
 
+/// `viwo` at defaults over the first `duration_s` of the suite's 30 s random path `seed` in
+/// the loop room, at 15 fps (the full suite's settings).
+fn viwo_on_suite_path(seed: u64, duration_s: f64) -> common::MotionRow {
+    let world = WorldName::LoopRoom;
+    let motion: Arc<dyn Motion> = Arc::new(common::suite_path(world, 30.0, seed).path);
+    common::evaluate_motion(
+        world,
+        motion,
+        Mode::Viwo,
+        Some(duration_s),
+        2,
+        &SlamConfig::default(),
+        &FusionConfig::default(),
+        seed,
+    )
+}
+
 /// Seed 12 of the suite turns in place for 4.5 s next to the island, then drives a metre
 /// straight. The filter's horizontal accelerometer bias is not yet known there (it
 /// initialized in motion); the wheels, reading 0 in the turn, were counted as slipping
@@ -78,20 +95,8 @@ fn random_paths_do_not_diverge_and_viwo_is_not_worse_than_vo_wheel() {
 /// the camera for the whole straight (9.5 % of the frames lost, APE 0.52 m).
 #[test]
 fn a_turn_in_place_without_a_known_bias_keeps_the_wheels_and_the_camera() {
-    let world = WorldName::LoopRoom;
     let seed = 12;
-    let p = common::suite_path(world, 30.0, seed);
-    let motion: Arc<dyn Motion> = Arc::new(p.path.clone());
-    let viwo = common::evaluate_motion(
-        world,
-        motion,
-        Mode::Viwo,
-        Some(22.0),
-        2,
-        &SlamConfig::default(),
-        &FusionConfig::default(),
-        seed,
-    );
+    let viwo = viwo_on_suite_path(seed, 22.0);
     println!(
         "seed {seed}: viwo APE SLAM {:.4} m, fused {:.4} m, {:.1} % lost",
         viwo.ape_slam_m,
@@ -117,20 +122,8 @@ fn a_turn_in_place_without_a_known_bias_keeps_the_wheels_and_the_camera() {
 /// rejected and 1.5 % of the frames lost; over the whole path 137 of 477 and 8.3 %).
 #[test]
 fn a_map_begun_in_motion_does_not_pin_the_filters_tilt() {
-    let world = WorldName::LoopRoom;
     let seed = 19;
-    let p = common::suite_path(world, 30.0, seed);
-    let motion: Arc<dyn Motion> = Arc::new(p.path.clone());
-    let viwo = common::evaluate_motion(
-        world,
-        motion,
-        Mode::Viwo,
-        Some(32.0),
-        2,
-        &SlamConfig::default(),
-        &FusionConfig::default(),
-        seed,
-    );
+    let viwo = viwo_on_suite_path(seed, 32.0);
     let r = &viwo.result;
     println!(
         "seed {seed}: viwo APE SLAM {:.4} m, {:.1} % lost, visual poses {} applied / {} rejected",
