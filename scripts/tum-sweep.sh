@@ -6,6 +6,7 @@
 # are what a front-end change is judged by.
 #
 #   scripts/tum-sweep.sh [SLAM.toml]      (from the repo root; release build of `viwo`)
+#   VIWO_SWEEP_ROWS=1 scripts/tum-sweep.sh   also prints every run's row
 #
 # Data: ../shared/datasets/tum_rgbd (or $VIWO_TUM_DIR).
 set -euo pipefail
@@ -50,3 +51,8 @@ for step in 1 2 3; do
 done
 echo
 echo "fr1_plant_19: APE $plant_ape m, tracked $plant_tracked %"
+if [ -n "${VIWO_SWEEP_ROWS:-}" ]; then
+  echo
+  echo "offset step ape_m tracked_% ms"
+  cat "$rows"
+fi

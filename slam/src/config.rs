@@ -184,6 +184,12 @@ impl SlamConfig {
         if t.local_map_keyframes == 0 {
             bad("tracking.local_map_keyframes", "must be ≥ 1");
         }
+        if t.local_ba_keyframes > 32 {
+            bad(
+                "tracking.local_ba_keyframes",
+                "must be ≤ 32 (0 = off; the adjustment is dense in the keyframes)",
+            );
+        }
         for (k, m) in self.dense.problems() {
             bad(k, m);
         }

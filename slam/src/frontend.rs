@@ -58,6 +58,11 @@ pub struct TrackerConfig {
     /// Older keyframes near the pose (within 2 m and 50°) added to the local map while
     /// mapping (default 2): the views the camera returns to anchor it.
     pub local_map_near_keyframes: usize,
+    /// Keyframes adjusted together each time one is made (local bundle adjustment over
+    /// the newest ones, the points anchored in the keyframe that saw them first; the
+    /// older keyframes they were tracked on are held fixed). 0 = off; 1 adjusts the new
+    /// keyframe alone. Default 6.
+    pub local_ba_keyframes: usize,
     /// New keyframe after this much translation, m (default 0.25).
     pub keyframe_distance_m: f64,
     /// New keyframe after this much rotation, deg (default 12).
@@ -94,6 +99,7 @@ impl Default for TrackerConfig {
             min_rotation_sigma_deg: 0.15,
             local_map_keyframes: 6,
             local_map_near_keyframes: 2,
+            local_ba_keyframes: 6,
             keyframe_distance_m: 0.25,
             keyframe_angle_deg: 12.0,
             keyframe_inlier_ratio: 0.55,
@@ -140,6 +146,8 @@ pub struct MapPoint {
     pub desc: Descriptor,
     /// The keyframe it comes from.
     pub node: u64,
+    /// Its keypoint's index in that keyframe.
+    pub idx: u32,
 }
 
 /// One 2-D–3-D correspondence for [`solve_pose`].
@@ -170,10 +178,10 @@ pub struct PoseEstimate {
 
 /// Virtual stereo baseline × focal of the disparity residual, px·m (ORB-SLAM2 uses the
 /// sensor's; the value only sets the scale of the depth residual).
-const BF: f64 = 0.05 * 615.0;
+pub(crate) const BF: f64 = 0.05 * 615.0;
 /// χ² gates: 2 dof (pixel only) and 3 dof (pixel + disparity), 95 %.
-const CHI2_2: f64 = 5.991;
-const CHI2_3: f64 = 7.815;
+pub(crate) const CHI2_2: f64 = 5.991;
+pub(crate) const CHI2_3: f64 = 7.815;
 
 fn residual(
     k: &Intrinsics,
@@ -403,6 +411,9 @@ pub struct TrackResult {
     pub inliers: usize,
     /// Inliers per local-map keyframe `(node, count)`.
     pub inliers_per_node: Vec<(u64, usize)>,
+    /// The inliers: `(node, keypoint index in the node, keypoint index in this frame)`,
+    /// what a keyframe made of this frame keeps for the local bundle adjustment.
+    pub observations: Vec<(u64, u32, u32)>,
 }
 
 /// Frame-to-map tracker: owns the extractor, the current frame's features and the
@@ -418,6 +429,8 @@ pub struct Tracker {
     cell_start: Vec<u32>,
     corr: Vec<Correspondence>,
     corr_mp: Vec<u32>,
+    /// The current frame's keypoint of each correspondence.
+    corr_kp: Vec<u32>,
     best: Vec<(u32, u32)>,
     rng: Lcg,
     gate: Option<Gate>,
@@ -453,6 +466,7 @@ impl Tracker {
             cell_start: Vec::new(),
             corr: Vec::new(),
             corr_mp: Vec::new(),
+            corr_kp: Vec::new(),
             best: Vec::new(),
             rng: Lcg::new(7),
             gate: None,
@@ -665,6 +679,7 @@ impl Tracker {
         }
         self.corr.clear();
         self.corr_mp.clear();
+        self.corr_kp.clear();
         for (ki, &(d, mi)) in self.best.iter().enumerate() {
             if d == u32::MAX {
                 continue;
@@ -676,6 +691,7 @@ impl Tracker {
                 z: f64::from(f.depth_m[ki]),
             });
             self.corr_mp.push(mi);
+            self.corr_kp.push(ki as u32);
         }
         let matches = self.corr.len();
         let mut est = solve_pose(
@@ -711,9 +727,12 @@ impl Tracker {
         }
         let pose = est.t_cur_ref.inverse();
         let mut per: Vec<(u64, usize)> = Vec::new();
+        let mut observations = Vec::with_capacity(est.n_inliers);
         for (i, &ok) in est.inliers.iter().enumerate() {
             if ok {
-                let node = self.local[self.corr_mp[i] as usize].node;
+                let mp = &self.local[self.corr_mp[i] as usize];
+                let node = mp.node;
+                observations.push((node, mp.idx, self.corr_kp[i]));
                 match per.iter_mut().find(|(n, _)| *n == node) {
                     Some(e) => e.1 += 1,
                     None => per.push((node, 1)),
@@ -727,6 +746,7 @@ impl Tracker {
             matches,
             inliers: est.n_inliers,
             inliers_per_node: per,
+            observations,
         })
     }
 

@@ -29,6 +29,7 @@ pub mod features;
 pub mod frontend;
 pub mod geometry;
 pub mod graph;
+pub mod local_ba;
 pub mod loop_closure;
 pub mod map;
 pub mod slam;

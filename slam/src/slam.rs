@@ -170,6 +170,10 @@ pub struct SlamStats {
     pub dense_recoveries: u64,
     /// Frames placed by dense alignment alone (blurred, too few corners).
     pub dense_tracked: u64,
+    /// Local bundle adjustments run (one per keyframe made while tracking).
+    pub local_adjustments: u64,
+    /// Observations the local adjustments dropped as outliers.
+    pub local_adjustment_outliers: u64,
 }
 
 #[derive(Debug, Clone)]
@@ -241,6 +245,9 @@ pub struct Slam {
     dense_cur: DenseFrame,
     /// Frames in a row placed by dense alignment alone.
     dense_chain: usize,
+    /// Per keyframe of the local adjustment's window, the points it was tracked on:
+    /// `(node, keypoint in the node, keypoint in this keyframe)`.
+    kf_obs: BTreeMap<u64, Vec<(u64, u32, u32)>>,
 }
 
 impl std::fmt::Debug for Slam {
@@ -337,6 +344,7 @@ impl Slam {
             dense_ref: DenseRef::default(),
             dense_cur: DenseFrame::default(),
             dense_chain: 0,
+            kf_obs: BTreeMap::new(),
             cfg,
             k,
             t_base_cam,
@@ -730,7 +738,7 @@ impl Slam {
         }
         let tb = self.now_ms();
         match tracked {
-            Some(tr) => {
+            Some(mut tr) => {
                 self.lost_frames = 0;
                 res.status = TrackingStatus::Tracking;
                 res.pose_map_camera = Some(tr.pose);
@@ -782,9 +790,14 @@ impl Slam {
                     let id = self.add_keyframe(res.t_ns, tr.pose, Some((last_kf, rel, info)))?;
                     res.keyframe = Some(id);
                     self.kf_ref_inliers = 0;
+                    self.kf_obs.insert(id, std::mem::take(&mut tr.observations));
+                    self.local_adjustment();
+                    // The adjustment refines the new pose by millimetres; only the
+                    // loop closure below makes the map jump.
+                    let adjusted = self.graph.poses.get(&id).copied().unwrap_or(tr.pose);
                     self.detect_links(id, res)?;
                     if let Some(p) = self.graph.poses.get(&id) {
-                        if (p.translation.vector - tr.pose.translation.vector).norm() > 1e-6 {
+                        if (p.translation.vector - adjusted.translation.vector).norm() > 1e-6 {
                             res.jumped = true;
                         }
                         res.pose_map_camera = Some(*p);
@@ -832,6 +845,126 @@ impl Slam {
             res.timings.backend_ms = b - a;
         }
         Ok(())
+    }
+
+    /// Local bundle adjustment of the newest keyframes (`tracking.local_ba_keyframes`):
+    /// their poses against the points they were tracked on, each point anchored in its
+    /// keyframe at its measured depth ([`crate::local_ba`]); the older keyframes those
+    /// points come from stay fixed. The window's neighbour edges take the adjusted
+    /// relative poses, so that a later graph optimization starts from them.
+    fn local_adjustment(&mut self) {
+        let w = self.cfg.tracking.local_ba_keyframes;
+        let window: Vec<u64> = self
+            .nodes
+            .iter()
+            .rev()
+            .filter(|(_, n)| n.data.is_some() && !n.from_map)
+            .take(w)
+            .map(|(id, _)| *id)
+            .collect();
+        // Observations of keyframes that left the window are not needed again.
+        if let Some(&oldest) = window.last() {
+            self.kf_obs.retain(|id, _| *id >= oldest);
+        }
+        if w == 0 || window.is_empty() {
+            self.kf_obs.clear();
+            return;
+        }
+        let mut ids: Vec<u64> = Vec::new();
+        let index = |ids: &mut Vec<u64>, id: u64| match ids.iter().position(|&x| x == id) {
+            Some(i) => i,
+            None => {
+                ids.push(id);
+                ids.len() - 1
+            }
+        };
+        let mut obs = Vec::new();
+        for &kf in &window {
+            let (Some(list), Some(Some(kd))) = (
+                self.kf_obs.get(&kf),
+                self.nodes.get(&kf).map(|n| n.data.as_ref()),
+            ) else {
+                continue;
+            };
+            for &(node, idx, kp) in list {
+                if node == kf || !self.graph.poses.contains_key(&node) {
+                    continue;
+                }
+                let Some(Some(nd)) = self.nodes.get(&node).map(|n| n.data.as_ref()) else {
+                    continue;
+                };
+                let (idx, kp) = (idx as usize, kp as usize);
+                if idx >= nd.keypoints.len() || kp >= kd.keypoints.len() {
+                    continue;
+                }
+                let z = f64::from(nd.depth_m[idx]);
+                if z <= 0.0 {
+                    continue;
+                }
+                let a = nd.keypoints[idx];
+                let b = kd.keypoints[kp];
+                let anchor = index(&mut ids, node);
+                let observer = index(&mut ids, kf);
+                obs.push(crate::local_ba::BaObservation {
+                    anchor,
+                    p_anchor: self.k.unproject(f64::from(a.x), f64::from(a.y), z),
+                    observer,
+                    uv: [f64::from(b.x), f64::from(b.y)],
+                    z: f64::from(kd.depth_m[kp]),
+                });
+            }
+        }
+        if obs.is_empty() {
+            return;
+        }
+        // Free: the window's keyframes held by enough observations; fixed: the rest
+        // (older keyframes, the map's first keyframe).
+        let mut count = vec![0usize; ids.len()];
+        for o in &obs {
+            count[o.anchor] += 1;
+            count[o.observer] += 1;
+        }
+        let min_obs = self.cfg.tracking.min_inliers;
+        let fixed: Vec<bool> = ids
+            .iter()
+            .zip(&count)
+            .map(|(id, &c)| !window.contains(id) || self.graph.fixed.contains(id) || c < min_obs)
+            .collect();
+        if fixed.iter().all(|&f| f) {
+            return;
+        }
+        let mut poses: Vec<Isometry3<f64>> = ids.iter().map(|id| self.graph.poses[id]).collect();
+        let rep = crate::local_ba::adjust(
+            &self.k,
+            &mut poses,
+            &fixed,
+            &obs,
+            self.cfg.tracking.pixel_sigma,
+            10,
+        );
+        self.stats.local_adjustments += 1;
+        self.stats.local_adjustment_outliers += rep.outliers as u64;
+        for (i, id) in ids.iter().enumerate() {
+            if !fixed[i] {
+                self.graph.poses.insert(*id, poses[i]);
+            }
+        }
+        let moved: HashSet<u64> = ids
+            .iter()
+            .zip(&fixed)
+            .filter(|(_, f)| !**f)
+            .map(|(id, _)| *id)
+            .collect();
+        for e in &mut self.graph.edges {
+            if e.kind == EdgeKind::Neighbor
+                && (moved.contains(&e.from) || moved.contains(&e.to))
+                && let (Some(a), Some(b)) =
+                    (self.graph.poses.get(&e.from), self.graph.poses.get(&e.to))
+            {
+                e.t = a.inverse() * b;
+            }
+        }
+        self.local_dirty = true;
     }
 
     /// Keeps the frame just tracked (delivered grey and depth) as the reference of
@@ -1067,6 +1200,7 @@ impl Slam {
                     p: (pose * Point3::from(pc)).coords,
                     desc: d.descriptors[i],
                     node: id,
+                    idx: i as u32,
                 });
             }
         }
