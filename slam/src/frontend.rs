@@ -61,8 +61,12 @@ pub struct TrackerConfig {
     /// Keyframes adjusted together each time one is made (local bundle adjustment over
     /// the newest ones, the points anchored in the keyframe that saw them first; the
     /// older keyframes they were tracked on are held fixed). 0 = off; 1 adjusts the new
-    /// keyframe alone. Default 6.
+    /// keyframe alone. Default 10.
     pub local_ba_keyframes: usize,
+    /// Whether the local bundle adjustment also runs when the filter's odometry guides
+    /// tracking (default false: with it, it was measured worse on the robot's random
+    /// paths; see the crate README).
+    pub local_ba_with_odometry: bool,
     /// New keyframe after this much translation, m (default 0.25).
     pub keyframe_distance_m: f64,
     /// New keyframe after this much rotation, deg (default 12).
@@ -99,7 +103,8 @@ impl Default for TrackerConfig {
             min_rotation_sigma_deg: 0.15,
             local_map_keyframes: 6,
             local_map_near_keyframes: 2,
-            local_ba_keyframes: 6,
+            local_ba_keyframes: 10,
+            local_ba_with_odometry: false,
             keyframe_distance_m: 0.25,
             keyframe_angle_deg: 12.0,
             keyframe_inlier_ratio: 0.55,
@@ -450,6 +455,14 @@ pub struct Gate {
     pub max_rad: f64,
 }
 
+impl Gate {
+    /// Whether `T_map_camera` `pose` lies within the bounds.
+    pub fn holds(&self, pose: &Isometry3<f64>) -> bool {
+        let d = self.centre.inverse() * pose;
+        d.translation.vector.norm() <= self.max_m && d.rotation.angle() <= self.max_rad
+    }
+}
+
 const GRID: usize = 16;
 
 impl Tracker {
@@ -703,10 +716,7 @@ impl Tracker {
             &mut self.rng,
         )?;
         if let Some(g) = self.gate {
-            let outside = |e: &PoseEstimate| {
-                let d = g.centre.inverse() * e.t_cur_ref.inverse();
-                d.translation.vector.norm() > g.max_m || d.rotation.angle() > g.max_rad
-            };
+            let outside = |e: &PoseEstimate| !g.holds(&e.t_cur_ref.inverse());
             if outside(&est) {
                 // RANSAC's consensus is not the static scene the odometry agrees with:
                 // take the matches that fit the odometry instead.

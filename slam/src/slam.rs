@@ -194,6 +194,8 @@ struct DenseRef {
     depth: Vec<u16>,
     /// `T_map_camera`; `None` before the first tracked frame.
     pose: Option<Isometry3<f64>>,
+    /// Its image time, ns.
+    t_ns: i64,
     /// `frame` holds the pyramid of `gray`/`depth` (or of a densely placed frame).
     built: bool,
     frame: DenseFrame,
@@ -271,6 +273,13 @@ const MOTION_GATE_DEG: f64 = 10.0;
 /// The constant-velocity motion is measured over at most this gap between tracked
 /// frames, ns.
 const VELOCITY_MAX_GAP_NS: i64 = 300_000_000;
+/// Ungated (after a lost frame), a dense solution further than this from its guess is
+/// not taken, m: it has slid onto a wrong minimum (measured on TUM fr1_rpy at every 2nd
+/// frame, offset 14: 0.25 m in one frame where the camera moved 3 mm, and the constant
+/// velocity carried it on for six lost frames) …
+const DENSE_MAX_STEP_M: f64 = 0.15;
+/// … and deg.
+const DENSE_MAX_STEP_DEG: f64 = 30.0;
 /// Keyframes matched by descriptor alone when guided tracking fails or is weak.
 const RECOVERY_KEYFRAMES: usize = 3;
 /// … and deg: the gyro keeps the heading to a fraction of a degree while lost.
@@ -431,7 +440,10 @@ impl Slam {
     /// prediction in the frame after a tracked one (default `false`; on for the
     /// camera-only `vo` of [`crate::offline`], where no other sensor bounds a jump).
     /// Off where odometry is expected and only missing for a while (a filter still
-    /// initializing): there the frames before it arrive are not gated at all.
+    /// initializing): there the frames before it arrive are not gated at all. The same
+    /// switch marks the camera alone for the local bundle adjustment
+    /// (`tracking.local_ba_keyframes`), which otherwise needs
+    /// `tracking.local_ba_with_odometry`.
     pub fn set_motion_gate(&mut self, on: bool) {
         self.motion_gate = on;
     }
@@ -707,10 +719,13 @@ impl Slam {
             && (odom.is_none() || self.cfg.dense.with_odometry)
             && self.dense_chain < self.cfg.dense.max_chain
             && let Some(d) = self.dense_align(view, &pred)
-            && gate.is_none_or(|g| {
-                let dd = g.centre.inverse() * d.pose;
-                dd.translation.vector.norm() <= g.max_m && dd.rotation.angle() <= g.max_rad
-            })
+            && gate
+                .unwrap_or(Gate {
+                    centre: pred,
+                    max_m: DENSE_MAX_STEP_M,
+                    max_rad: DENSE_MAX_STEP_DEG.to_radians(),
+                })
+                .holds(&d.pose)
         {
             // Corners smeared by blur or a swing too fast for the search window: the
             // images still agree densely. Features again from that pose when they can
@@ -732,6 +747,7 @@ impl Slam {
                 // The current pyramid is the next reference.
                 std::mem::swap(&mut self.dense_ref.frame, &mut self.dense_cur);
                 self.dense_ref.pose = Some(d.pose);
+                self.dense_ref.t_ns = view.t_ns;
                 self.dense_ref.built = true;
                 return Ok(());
             }
@@ -790,8 +806,14 @@ impl Slam {
                     let id = self.add_keyframe(res.t_ns, tr.pose, Some((last_kf, rel, info)))?;
                     res.keyframe = Some(id);
                     self.kf_ref_inliers = 0;
-                    self.kf_obs.insert(id, std::mem::take(&mut tr.observations));
-                    self.local_adjustment();
+                    // The camera alone (not a filter that has yet to give odometry:
+                    // its first frames would be adjusted and the rest not).
+                    if (self.motion_gate && odom.is_none())
+                        || self.cfg.tracking.local_ba_with_odometry
+                    {
+                        self.kf_obs.insert(id, std::mem::take(&mut tr.observations));
+                        self.local_adjustment();
+                    }
                     // The adjustment refines the new pose by millimetres; only the
                     // loop closure below makes the map jump.
                     let adjusted = self.graph.poses.get(&id).copied().unwrap_or(tr.pose);
@@ -979,6 +1001,7 @@ impl Slam {
         r.depth.clear();
         r.depth.extend_from_slice(view.depth);
         r.pose = Some(pose);
+        r.t_ns = view.t_ns;
         r.built = false;
     }
 
@@ -1023,11 +1046,8 @@ impl Slam {
                 self.match_node(cand, Some(&guess), max_h, ratio, min_in)
             {
                 let pose = pc * t_cand_cur;
-                if let Some(g) = gate {
-                    let d = g.centre.inverse() * pose;
-                    if d.translation.vector.norm() > g.max_m || d.rotation.angle() > g.max_rad {
-                        continue;
-                    }
+                if gate.is_some_and(|g| !g.holds(&pose)) {
+                    continue;
                 }
                 if best.as_ref().is_none_or(|(n, _)| inl > *n) {
                     best = Some((inl, pose));
