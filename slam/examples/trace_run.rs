@@ -1,7 +1,7 @@
 //! Per-frame trace of one closed-loop run: SLAM and fused position errors against the
 //! ground truth (map frame = world frame at start), to see where a run goes wrong.
 //!
-//! `cargo run --release -p viwo-slam --example trace_run -- RUN [MODE] [SECONDS] [STEP]`
+//! `cargo run --release -p viwo-slam --example trace_run -- RUN [MODE] [SECONDS] [STEP] [SLAM.toml]`
 //!
 //! `RUN` is a scripted run's name, or `seed:N` for the generalization suite's random path
 //! `N` in the loop room (`SECONDS` is then its least duration, default 30).
@@ -24,7 +24,13 @@ fn main() {
     let mode: Mode = args.next().map_or(Mode::Viwo, |m| m.parse().expect("mode"));
     let secs: Option<f64> = args.next().map(|s| s.parse().expect("seconds"));
     let step: usize = args.next().map_or(1, |s| s.parse().expect("step"));
-    let slam = SlamConfig::default();
+    // Optional fifth argument: a SLAM configuration (TOML, the keys of `[slam]`).
+    let slam: SlamConfig = args.next().map_or_else(SlamConfig::default, |path| {
+        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+        let v: toml::Value = toml::from_str(&text).unwrap_or_else(|e| panic!("{path}: {e}"));
+        let table = v.get("slam").cloned().unwrap_or(v);
+        table.try_into().unwrap_or_else(|e| panic!("{path}: {e}"))
+    });
     let (motion, result): (Arc<dyn Motion>, _) = match name.strip_prefix("seed:") {
         Some(seed) => {
             let seed = seed.parse().expect("a seed");

@@ -67,6 +67,11 @@ pub struct TrackerConfig {
     /// tracking (default false: with it, it was measured worse on the robot's random
     /// paths; see the crate README).
     pub local_ba_with_odometry: bool,
+    /// A ground robot on a level floor (RTAB-Map's `Reg/Force3DoF`): a tracked pose is
+    /// projected onto the floor plane before it is used, i.e. `T_map_base` keeps x, y
+    /// and yaw, its height is the first keyframe's, roll and pitch zero (the map's z is
+    /// the filter's gravity-aligned vertical). Default false.
+    pub planar: bool,
     /// New keyframe after this much translation, m (default 0.25).
     pub keyframe_distance_m: f64,
     /// New keyframe after this much rotation, deg (default 12).
@@ -105,6 +110,7 @@ impl Default for TrackerConfig {
             local_map_near_keyframes: 2,
             local_ba_keyframes: 10,
             local_ba_with_odometry: false,
+            planar: false,
             keyframe_distance_m: 0.25,
             keyframe_angle_deg: 12.0,
             keyframe_inlier_ratio: 0.55,

@@ -5,7 +5,7 @@
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::sync::Arc;
 
-use nalgebra::{Isometry3, Matrix6, Point3};
+use nalgebra::{Isometry3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3};
 use viwo_core::time::Clock;
 
 use crate::camera::{Intrinsics, RgbdView};
@@ -15,7 +15,7 @@ use crate::dense::{DenseAligner, DenseFrame, DenseResult};
 use crate::error::SlamError;
 use crate::features::hamming;
 use crate::frontend::{Correspondence, Gate, Lcg, MapPoint, Tracker, solve_pose};
-use crate::geometry::angle;
+use crate::geometry::{angle, yaw};
 use crate::graph::{Edge, EdgeKind, PoseGraph};
 use crate::loop_closure::{BayesFilter, InvertedIndex, bow_vector};
 use crate::map::{self, OccupancyGrid};
@@ -226,6 +226,8 @@ pub struct Slam {
     /// The camera's last tracked motion (`T_prev_cur` over ns): the constant-velocity
     /// guess when no odometry is given.
     velocity: Option<(Isometry3<f64>, i64)>,
+    /// Height of the base at the first keyframe, map frame (`tracking.planar`).
+    floor_z: Option<f64>,
     /// Time and `T_map_camera` of the last tracked frame (the velocity's start).
     last_tracked_frame: Option<(i64, Isometry3<f64>)>,
     /// `T_map_camera` of the last tracked frame (the prior gate's reference).
@@ -335,6 +337,7 @@ impl Slam {
             last_pose: None,
             last_frame: None,
             last_tracked_frame: None,
+            floor_z: None,
             velocity: None,
             last_tracked: None,
             last_kf: None,
@@ -634,6 +637,7 @@ impl Slam {
                 let tb = self.now_ms();
                 let id = self.add_keyframe(res.t_ns, pred, None)?;
                 self.graph.fixed.insert(id);
+                self.floor_z = Some((pred * self.t_base_cam.inverse()).translation.vector.z);
                 res.keyframe = Some(id);
                 res.status = TrackingStatus::Tracking;
                 res.covariance = self.min_covariance();
@@ -755,6 +759,9 @@ impl Slam {
         let tb = self.now_ms();
         match tracked {
             Some(mut tr) => {
+                if self.cfg.tracking.planar {
+                    tr.pose = self.planarize(&tr.pose);
+                }
                 self.lost_frames = 0;
                 res.status = TrackingStatus::Tracking;
                 res.pose_map_camera = Some(tr.pose);
@@ -846,6 +853,11 @@ impl Slam {
                 // Lost for a while with enough structure in view: start a new keyframe
                 // at the odometry's pose, linked by the odometry (weak) edge.
                 if self.lost_frames >= 5 && self.tracker.frame().with_depth() >= 3 * min_in {
+                    let pred = if self.cfg.tracking.planar {
+                        self.planarize(&pred)
+                    } else {
+                        pred
+                    };
                     let kf_pose = self.graph.poses.get(&last_kf).copied().unwrap_or(pred);
                     let rel = kf_pose.inverse() * pred;
                     let d = rel.translation.vector.norm();
@@ -1003,6 +1015,20 @@ impl Slam {
         r.pose = Some(pose);
         r.t_ns = view.t_ns;
         r.built = false;
+    }
+
+    /// `T_map_camera` `pose` projected onto the floor plane (`tracking.planar`): the base
+    /// keeps x, y and yaw, at the first keyframe's height, level. (Conditioning x, y and
+    /// yaw on the plane through the pose covariance instead was measured worse in `viwo`
+    /// on the suite: better than without on 13 of 20 paths, projected on 16.)
+    fn planarize(&self, pose: &Isometry3<f64>) -> Isometry3<f64> {
+        let base = pose * self.t_base_cam.inverse();
+        let z = self.floor_z.unwrap_or(base.translation.vector.z);
+        let level = Isometry3::from_parts(
+            Translation3::new(base.translation.vector.x, base.translation.vector.y, z),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw(&base.rotation)),
+        );
+        level * self.t_base_cam
     }
 
     /// Dense alignment of the current frame to the reference from `pred`.
