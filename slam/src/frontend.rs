@@ -13,7 +13,7 @@
 //! * covariance: the inverse Gauss–Newton Hessian, scaled by the residual variance and
 //!   inflated (frame-to-map errors are not white; see [`TrackerConfig::covariance_scale`]).
 
-use nalgebra::{Isometry3, Matrix6, Point3, Vector3, Vector6};
+use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use crate::camera::{Intrinsics, RgbdView};
@@ -201,21 +201,59 @@ fn residual(
     sigma: f64,
 ) -> Option<(Vector3<f64>, Vector3<f64>)> {
     let pc = (t * Point3::from(c.p_ref)).coords;
+    point_residual(k, &pc, c.uv, c.z, sigma).map(|r| (r, pc))
+}
+
+/// The (pixel, disparity) residual whitened by `sigma` of the camera-frame point `pc`
+/// against keypoint `uv` of measured depth `z` (0 = none: no disparity term); `None`
+/// behind the camera or off the image model. The local bundle adjustment uses the same.
+pub(crate) fn point_residual(
+    k: &Intrinsics,
+    pc: &Vector3<f64>,
+    uv: [f64; 2],
+    z: f64,
+    sigma: f64,
+) -> Option<Vector3<f64>> {
     if pc.z < 0.05 {
         return None;
     }
-    let (u, v) = k.project(&pc)?;
-    let ru = (u - c.uv[0]) / sigma;
-    let rv = (v - c.uv[1]) / sigma;
-    let rd = if c.z > 0.0 {
-        (BF / pc.z - BF / c.z) / sigma
+    let (u, v) = k.project(pc)?;
+    let rd = if z > 0.0 {
+        (BF / pc.z - BF / z) / sigma
     } else {
         0.0
     };
-    Some((Vector3::new(ru, rv, rd), pc))
+    Some(Vector3::new((u - uv[0]) / sigma, (v - uv[1]) / sigma, rd))
 }
 
-fn chi2(r: &Vector3<f64>, has_depth: bool) -> (f64, f64) {
+/// d(u, v, disparity)/d(p_c) of [`point_residual`], whitened by `sigma`.
+pub(crate) fn projection_jacobian(k: &Intrinsics, pc: &Vector3<f64>, sigma: f64) -> Matrix3<f64> {
+    let iz = 1.0 / pc.z;
+    let iz2 = iz * iz;
+    Matrix3::new(
+        k.fx * iz,
+        0.0,
+        -k.fx * pc.x * iz2,
+        0.0,
+        k.fy * iz,
+        -k.fy * pc.y * iz2,
+        0.0,
+        0.0,
+        -BF * iz2,
+    ) / sigma
+}
+
+/// Huber weight of a residual of squared norm `e` at threshold `huber` (on the norm).
+pub(crate) fn huber_weight(e: f64, huber: f64) -> f64 {
+    if e.sqrt() <= huber {
+        1.0
+    } else {
+        huber / e.sqrt()
+    }
+}
+
+/// Squared norm of a whitened residual and its 95 % gate: pixel only without depth.
+pub(crate) fn chi2(r: &Vector3<f64>, has_depth: bool) -> (f64, f64) {
     let e = r.x * r.x + r.y * r.y + if has_depth { r.z * r.z } else { 0.0 };
     (e, if has_depth { CHI2_3 } else { CHI2_2 })
 }
@@ -349,25 +387,8 @@ fn solve_pose_from(
             let (e, _) = chi2(&r, c.z > 0.0);
             sum_e += e;
             n_in += 1;
-            let w = if e.sqrt() <= huber {
-                1.0
-            } else {
-                huber / e.sqrt()
-            };
-            let iz = 1.0 / pc.z;
-            let iz2 = iz * iz;
-            // d(u, v, disparity)/d(p_c)
-            let dp = nalgebra::Matrix3::new(
-                k.fx * iz,
-                0.0,
-                -k.fx * pc.x * iz2,
-                0.0,
-                k.fy * iz,
-                -k.fy * pc.y * iz2,
-                0.0,
-                0.0,
-                -BF * iz2,
-            ) / sigma;
+            let w = huber_weight(e, huber);
+            let dp = projection_jacobian(k, &pc, sigma);
             // d(p_c)/d[ρ, φ] for the left perturbation exp(δ)·T.
             let mut dpx = nalgebra::Matrix3x6::<f64>::zeros();
             dpx.fixed_view_mut::<3, 3>(0, 0)

@@ -14,7 +14,7 @@
 use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, Matrix3x6, Point3, Vector3};
 
 use crate::camera::Intrinsics;
-use crate::frontend::{BF, CHI2_2, CHI2_3};
+use crate::frontend::{CHI2_2, CHI2_3, chi2, huber_weight, point_residual, projection_jacobian};
 use crate::geometry::{exp_decoupled, skew};
 
 /// One observation: the point anchored in pose `anchor` seen by pose `observer`.
@@ -57,28 +57,7 @@ fn residual(
 ) -> Option<(Vector3<f64>, Vector3<f64>, Vector3<f64>)> {
     let pw = (poses[o.anchor] * Point3::from(o.p_anchor)).coords;
     let pc = (poses[o.observer].inverse() * Point3::from(pw)).coords;
-    if pc.z < 0.05 {
-        return None;
-    }
-    let (u, v) = k.project(&pc)?;
-    let rd = if o.z > 0.0 {
-        (BF / pc.z - BF / o.z) / sigma
-    } else {
-        0.0
-    };
-    Some((
-        Vector3::new((u - o.uv[0]) / sigma, (v - o.uv[1]) / sigma, rd),
-        pc,
-        pw,
-    ))
-}
-
-fn chi2(r: &Vector3<f64>, has_depth: bool) -> (f64, f64) {
-    if has_depth {
-        (r.norm_squared(), CHI2_3)
-    } else {
-        (r.x * r.x + r.y * r.y, CHI2_2)
-    }
+    point_residual(k, &pc, o.uv, o.z, sigma).map(|r| (r, pc, pw))
 }
 
 fn huber_cost(e: f64) -> f64 {
@@ -156,24 +135,8 @@ pub fn adjust(
                 continue;
             };
             let (e, _) = chi2(&r, o.z > 0.0);
-            let w = if e.sqrt() <= huber {
-                1.0
-            } else {
-                huber / e.sqrt()
-            };
-            let iz = 1.0 / pc.z;
-            let iz2 = iz * iz;
-            let mut dp = Matrix3::new(
-                k.fx * iz,
-                0.0,
-                -k.fx * pc.x * iz2,
-                0.0,
-                k.fy * iz,
-                -k.fy * pc.y * iz2,
-                0.0,
-                0.0,
-                -BF * iz2,
-            ) / sigma;
+            let w = huber_weight(e, huber);
+            let mut dp = projection_jacobian(k, &pc, sigma);
             let mut rr = r;
             if o.z <= 0.0 {
                 dp.row_mut(2).fill(0.0);

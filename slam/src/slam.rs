@@ -194,8 +194,6 @@ struct DenseRef {
     depth: Vec<u16>,
     /// `T_map_camera`; `None` before the first tracked frame.
     pose: Option<Isometry3<f64>>,
-    /// Its image time, ns.
-    t_ns: i64,
     /// `frame` holds the pyramid of `gray`/`depth` (or of a densely placed frame).
     built: bool,
     frame: DenseFrame,
@@ -751,7 +749,6 @@ impl Slam {
                 // The current pyramid is the next reference.
                 std::mem::swap(&mut self.dense_ref.frame, &mut self.dense_cur);
                 self.dense_ref.pose = Some(d.pose);
-                self.dense_ref.t_ns = view.t_ns;
                 self.dense_ref.built = true;
                 return Ok(());
             }
@@ -759,9 +756,7 @@ impl Slam {
         let tb = self.now_ms();
         match tracked {
             Some(mut tr) => {
-                if self.cfg.tracking.planar {
-                    tr.pose = self.planarize(&tr.pose);
-                }
+                tr.pose = self.on_floor(&tr.pose);
                 self.lost_frames = 0;
                 res.status = TrackingStatus::Tracking;
                 res.pose_map_camera = Some(tr.pose);
@@ -853,11 +848,7 @@ impl Slam {
                 // Lost for a while with enough structure in view: start a new keyframe
                 // at the odometry's pose, linked by the odometry (weak) edge.
                 if self.lost_frames >= 5 && self.tracker.frame().with_depth() >= 3 * min_in {
-                    let pred = if self.cfg.tracking.planar {
-                        self.planarize(&pred)
-                    } else {
-                        pred
-                    };
+                    let pred = self.on_floor(&pred);
                     let kf_pose = self.graph.poses.get(&last_kf).copied().unwrap_or(pred);
                     let rel = kf_pose.inverse() * pred;
                     let d = rel.translation.vector.norm();
@@ -1013,15 +1004,17 @@ impl Slam {
         r.depth.clear();
         r.depth.extend_from_slice(view.depth);
         r.pose = Some(pose);
-        r.t_ns = view.t_ns;
         r.built = false;
     }
 
-    /// `T_map_camera` `pose` projected onto the floor plane (`tracking.planar`): the base
-    /// keeps x, y and yaw, at the first keyframe's height, level. (Conditioning x, y and
+    /// `T_map_camera` `pose` projected onto the floor plane if `tracking.planar` (else
+    /// unchanged): the base keeps x, y and yaw, at the first keyframe's height, level. (Conditioning x, y and
     /// yaw on the plane through the pose covariance instead was measured worse in `viwo`
     /// on the suite: better than without on 13 of 20 paths, projected on 16.)
-    fn planarize(&self, pose: &Isometry3<f64>) -> Isometry3<f64> {
+    fn on_floor(&self, pose: &Isometry3<f64>) -> Isometry3<f64> {
+        if !self.cfg.tracking.planar {
+            return *pose;
+        }
         let base = pose * self.t_base_cam.inverse();
         let z = self.floor_z.unwrap_or(base.translation.vector.z);
         let level = Isometry3::from_parts(
