@@ -852,6 +852,12 @@ pub struct VisualPoseMsg {
     pub flags: u32,
     /// Explicit padding.
     pub reserved: u32,
+    /// `T_map_odom` at this frame, position, m: the filter fuses the pose in its own
+    /// frame, `T_map_odom⁻¹ · pose` (REP-105: a loop closure moves this transform, not
+    /// the odometry).
+    pub map_to_odom_position_m: [f64; 3],
+    /// `T_map_odom` at this frame, orientation x, y, z, w.
+    pub map_to_odom_xyzw: [f64; 4],
 }
 
 impl Default for VisualPoseMsg {
@@ -863,6 +869,8 @@ impl Default for VisualPoseMsg {
             covariance: [0.0; 36],
             flags: 0,
             reserved: 0,
+            map_to_odom_position_m: [0.0; 3],
+            map_to_odom_xyzw: [0.0, 0.0, 0.0, 1.0],
         }
     }
 }
@@ -870,11 +878,13 @@ impl Default for VisualPoseMsg {
 impl Serialize for VisualPoseMsg {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         use serde::ser::SerializeStruct;
-        let mut st = s.serialize_struct("VisualPoseMsg", 4)?;
+        let mut st = s.serialize_struct("VisualPoseMsg", 6)?;
         st.serialize_field("t_host_ns", &self.t_host_ns)?;
         st.serialize_field("position_m", &self.position_m)?;
         st.serialize_field("orientation_xyzw", &self.orientation_xyzw)?;
         st.serialize_field("flags", &self.flags)?;
+        st.serialize_field("map_to_odom_position_m", &self.map_to_odom_position_m)?;
+        st.serialize_field("map_to_odom_xyzw", &self.map_to_odom_xyzw)?;
         st.end()
     }
 }

@@ -35,13 +35,23 @@ pub fn wheel_input(w: &WheelSample) -> viwo_fusion::types::WheelTicks {
     }
 }
 
-/// The filter input for a bus visual pose (all-zero covariance = configured σ).
+/// The filter input for a bus visual pose (all-zero covariance = configured σ), in the
+/// filter's frame: the map pose moved by the message's `T_map_odom`⁻¹, so that a loop
+/// closure moves map→odom and never the fused odometry (REP-105).
 pub fn visual_input(v: &VisualPoseMsg) -> viwo_fusion::types::VisualPose {
-    let [x, y, z, w] = v.orientation_xyzw;
-    let pose = Isometry3::from_parts(
-        Translation3::from(v.position_m),
-        UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
-    );
+    let iso = |p: [f64; 3], [x, y, z, w]: [f64; 4]| {
+        Isometry3::from_parts(
+            Translation3::from(p),
+            UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
+        )
+    };
+    let pose = iso(v.position_m, v.orientation_xyzw);
+    // A sender that leaves T_map_odom zeroed means the identity.
+    let map_to_odom = if v.map_to_odom_xyzw.iter().all(|c| *c == 0.0) {
+        Isometry3::identity()
+    } else {
+        iso(v.map_to_odom_position_m, v.map_to_odom_xyzw)
+    };
     let covariance = if v.covariance.iter().all(|c| *c == 0.0) {
         None
     } else {
@@ -53,6 +63,7 @@ pub fn visual_input(v: &VisualPoseMsg) -> viwo_fusion::types::VisualPose {
         covariance,
         reset: v.flags & 1 != 0,
     }
+    .in_odom_frame(&map_to_odom)
 }
 
 /// The bus message for a filter output.

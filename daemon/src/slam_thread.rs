@@ -98,6 +98,11 @@ pub fn visual_pose_msg(r: &FrameResult) -> Option<VisualPoseMsg> {
         covariance: std::array::from_fn(|i| c[(i / 6, i % 6)]),
         flags: u32::from(r.jumped),
         reserved: 0,
+        map_to_odom_position_m: r.map_to_odom.translation.vector.into(),
+        map_to_odom_xyzw: {
+            let m = r.map_to_odom.rotation.quaternion();
+            [m.i, m.j, m.k, m.w]
+        },
     })
 }
 

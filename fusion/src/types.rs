@@ -43,6 +43,27 @@ pub struct VisualPose {
     pub reset: bool,
 }
 
+impl VisualPose {
+    /// The same pose in the filter's frame when the SLAM's map sits at `t_map_odom` from
+    /// it (REP-105: a loop closure or a relocalization moves `T_map_odom`, never the
+    /// odometry): `T_map_odom⁻¹ · pose`, the position covariance turned with it (the
+    /// rotation block is in camera axes and stays).
+    pub fn in_odom_frame(&self, t_map_odom: &Isometry3<f64>) -> VisualPose {
+        let inv = t_map_odom.inverse();
+        let covariance = self.covariance.map(|c| {
+            let r = inv.rotation.to_rotation_matrix().into_inner();
+            let mut t = Matrix6::identity();
+            t.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+            t * c * t.transpose()
+        });
+        VisualPose {
+            pose: inv * self.pose,
+            covariance,
+            ..*self
+        }
+    }
+}
+
 /// The measurement types the filter counts separately.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, PartialOrd, Ord)]
 #[serde(rename_all = "snake_case")]
@@ -358,5 +379,43 @@ impl Output {
     /// The pose as an isometry `T_world_base`.
     pub fn pose(&self) -> Isometry3<f64> {
         Isometry3::from_parts(self.position_m.into(), self.orientation)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Translation3;
+
+    /// A map 90° to the left of the odometry frame and 1 m along its y: the pose and the
+    /// position covariance come back in odometry axes, the rotation block unchanged.
+    #[test]
+    fn a_visual_pose_moves_into_the_odometry_frame() {
+        let t_map_odom = Isometry3::from_parts(
+            Translation3::new(0.0, 1.0, 0.0),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2),
+        );
+        let mut cov = Matrix6::zeros();
+        for (k, v) in [1.0, 4.0, 9.0, 0.1, 0.2, 0.3].into_iter().enumerate() {
+            cov[(k, k)] = v;
+        }
+        let v = VisualPose {
+            t_ns: 7,
+            pose: Isometry3::translation(1.0, 1.0, 0.5),
+            covariance: Some(cov),
+            reset: true,
+        };
+        let o = v.in_odom_frame(&t_map_odom);
+        // map (1, 1) is 1 m along the map's x from the odometry origin's (0, 1): along
+        // the odometry frame's −y.
+        let p = o.pose.translation.vector;
+        assert!((p - Vector3::new(0.0, -1.0, 0.5)).norm() < 1e-12, "{p}");
+        let c = o.covariance.unwrap();
+        let want = [4.0, 1.0, 9.0, 0.1, 0.2, 0.3];
+        for (k, w) in want.into_iter().enumerate() {
+            assert!((c[(k, k)] - w).abs() < 1e-12, "{k}: {}", c[(k, k)]);
+        }
+        assert_eq!((o.t_ns, o.reset), (7, true));
+        assert_eq!(v.in_odom_frame(&Isometry3::identity()), v);
     }
 }

@@ -5,15 +5,17 @@
 //! Residual of an edge i→j with measurement Z: `e = log(Z⁻¹ · Tᵢ⁻¹ · Tⱼ)` (translation,
 //! rotation vector), right perturbations of the poses, Jacobians by central differences
 //! (a dozen pose products per edge; the graphs here have hundreds of edges). The normal
-//! equations are solved by a skyline (envelope) Cholesky in chronological node order: a
-//! chain with a few loop edges keeps its envelope small, and the factorisation has no
-//! dependencies beyond nalgebra.
+//! equations are solved by a sparse block Cholesky in minimum-degree order
+//! ([`crate::block_cholesky`]): in chronological order (the skyline solver this
+//! replaced) every loop edge back to the first lap filled the envelope up to it, and the
+//! factor grew dense and cubic in the keyframes lap after lap.
 
 use std::collections::HashMap;
 
 use nalgebra::{Isometry3, Matrix6, SMatrix, Vector6};
 use serde::{Deserialize, Serialize};
 
+use crate::block_cholesky::BlockCholesky;
 use crate::geometry::{exp_decoupled, log_decoupled};
 
 /// The kind of an edge.
@@ -123,90 +125,6 @@ fn residual(e: &Edge, ti: &Isometry3<f64>, tj: &Isometry3<f64>) -> Vector6<f64> 
     log_decoupled(&(e.t.inverse() * ti.inverse() * tj))
 }
 
-/// Skyline (envelope) symmetric matrix, lower triangle stored row by row.
-struct Skyline {
-    first: Vec<usize>,
-    start: Vec<usize>,
-    a: Vec<f64>,
-}
-
-impl Skyline {
-    fn new(first: Vec<usize>) -> Skyline {
-        let mut start = Vec::with_capacity(first.len() + 1);
-        let mut acc = 0;
-        for (i, &f) in first.iter().enumerate() {
-            start.push(acc);
-            acc += i - f + 1;
-        }
-        start.push(acc);
-        Skyline {
-            first,
-            start,
-            a: vec![0.0; acc],
-        }
-    }
-    #[inline]
-    fn at(&mut self, i: usize, j: usize) -> &mut f64 {
-        // i ≥ j ≥ first[i] by construction of the envelope.
-        let k = self.start[i] + j - self.first[i];
-        &mut self.a[k]
-    }
-    fn get(&self, i: usize, j: usize) -> f64 {
-        if j < self.first[i] {
-            0.0
-        } else {
-            self.a[self.start[i] + j - self.first[i]]
-        }
-    }
-    /// In-place Cholesky; false if not positive definite.
-    fn factor(&mut self) -> bool {
-        let n = self.first.len();
-        for i in 0..n {
-            let fi = self.first[i];
-            for j in fi..=i {
-                let fj = self.first[j];
-                let k0 = fi.max(fj);
-                let mut s = self.get(i, j);
-                let (si, sj) = (self.start[i], self.start[j]);
-                for k in k0..j {
-                    s -= self.a[si + k - fi] * self.a[sj + k - fj];
-                }
-                if j < i {
-                    let d = self.a[sj + j - fj];
-                    *self.at(i, j) = s / d;
-                } else {
-                    if !(s > 0.0 && s.is_finite()) {
-                        return false;
-                    }
-                    *self.at(i, i) = s.sqrt();
-                }
-            }
-        }
-        true
-    }
-    fn solve(&self, b: &mut [f64]) {
-        let n = self.first.len();
-        for i in 0..n {
-            let fi = self.first[i];
-            let si = self.start[i];
-            let mut s = b[i];
-            for (a, bk) in self.a[si..si + i - fi].iter().zip(&b[fi..i]) {
-                s -= a * bk;
-            }
-            b[i] = s / self.a[si + i - fi];
-        }
-        for i in (0..n).rev() {
-            let si = self.start[i];
-            let fi = self.first[i];
-            b[i] /= self.a[si + i - fi];
-            let bi = b[i];
-            for (bk, a) in b[fi..i].iter_mut().zip(&self.a[si..si + i - fi]) {
-                *bk -= a * bi;
-            }
-        }
-    }
-}
-
 impl PoseGraph {
     /// Total weighted χ² (robust kernel on loop-like edges).
     pub fn chi2(&self, cfg: &GraphConfig) -> f64 {
@@ -252,20 +170,17 @@ impl PoseGraph {
         }
         let index: HashMap<u64, usize> = ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
         let nb = ids.len();
-        // Envelope: each block row reaches back to its earliest connected block.
-        let mut first_block: Vec<usize> = (0..nb).collect();
-        for e in &self.edges {
-            if let (Some(&a), Some(&b)) = (index.get(&e.from), index.get(&e.to)) {
-                let (lo, hi) = (a.min(b), a.max(b));
-                first_block[hi] = first_block[hi].min(lo);
-            }
-        }
-        let first: Vec<usize> = (0..nb * 6).map(|r| first_block[r / 6] * 6).collect();
+        let pairs: Vec<(usize, usize)> = self
+            .edges
+            .iter()
+            .filter_map(|e| Some((*index.get(&e.from)?, *index.get(&e.to)?)))
+            .collect();
+        let pattern = BlockCholesky::new(nb, &pairs);
         let mut lambda = 1e-4;
         let mut cost = rep.chi2_before;
         for it in 0..cfg.iterations {
             rep.iterations = it + 1;
-            let mut h = Skyline::new(first.clone());
+            let mut h = pattern.clone();
             let mut g = vec![0.0; nb * 6];
             for e in &self.edges {
                 let (Some(ti), Some(tj)) = (self.poses.get(&e.from), self.poses.get(&e.to)) else {
@@ -307,36 +222,22 @@ impl PoseGraph {
                     }
                     for (b, jb) in blocks.iter() {
                         let Some(b) = *b else { continue };
+                        // Each pair of nodes once: (a, b) adds its transpose at (b, a).
                         if b > a {
                             continue;
                         }
-                        let hab = ja.transpose() * om * jb;
-                        for r_ in 0..6 {
-                            for c_ in 0..6 {
-                                let (row, col) = (a * 6 + r_, b * 6 + c_);
-                                if col <= row {
-                                    *h.at(row, col) += hab[(r_, c_)];
-                                }
-                            }
-                        }
-                        if a == b {
-                            continue;
-                        }
+                        h.add(a, b, &(ja.transpose() * om * jb));
                     }
                 }
             }
             // Damping (Marquardt: scaled diagonal) and a tiny absolute term that fixes the
             // gauge when no node is fixed.
-            let diag: Vec<f64> = (0..nb * 6).map(|i| h.get(i, i)).collect();
+            let diag: Vec<Vector6<f64>> = (0..nb).map(|i| h.diagonal(i)).collect();
             let mut accepted = false;
             for _ in 0..8 {
-                let mut hd = Skyline {
-                    first: h.first.clone(),
-                    start: h.start.clone(),
-                    a: h.a.clone(),
-                };
-                for (i, &d) in diag.iter().enumerate() {
-                    *hd.at(i, i) = d * (1.0 + lambda) + 1e-9;
+                let mut hd = h.clone();
+                for (i, d) in diag.iter().enumerate() {
+                    hd.add_diagonal(i, &(d * lambda + Vector6::repeat(1e-9)));
                 }
                 if !hd.factor() {
                     lambda *= 10.0;

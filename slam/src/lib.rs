@@ -20,6 +20,7 @@
 //! Pure apart from the map database and the file exports: no bus, no clock of its own
 //! (an optional injected [`viwo_core::Clock`] times the stages).
 
+pub mod block_cholesky;
 pub mod camera;
 pub mod config;
 pub mod db;

@@ -351,12 +351,14 @@ pub fn run(
         if r.status == TrackingStatus::Tracking
             && let Some(p) = r.pose_map_camera
         {
-            let _ = f.push_visual(&VisualPose {
+            // In the filter's frame: a loop closure moves T_map_odom, not the odometry.
+            let v = VisualPose {
                 t_ns: t,
                 pose: p,
                 covariance: Some(r.covariance),
                 reset: r.jumped,
-            });
+            };
+            let _ = f.push_visual(&v.in_odom_frame(&r.map_to_odom));
         }
         if let Some((tn, p)) = feed.next_output(&mut f, t) {
             // The filter's frame is the map once anchored; T_map_odom carries what the

@@ -258,8 +258,9 @@ impl std::fmt::Debug for Slam {
     }
 }
 
-/// `T_map_odom` follows the SLAM only when the filter's pose differs from the SLAM's
-/// by more than this (the filter not yet anchored, a map jump, a relocalization), m.
+/// `T_map_odom` is re-set from the SLAM when the map jumps (loop closure,
+/// relocalization), or when the filter's pose differs from the SLAM's by more than this
+/// (the filter not yet anchored, or refusing the camera), m.
 const MAP_ODOM_RESYNC_M: f64 = 1.0;
 /// The same for the rotation, deg.
 const MAP_ODOM_RESYNC_DEG: f64 = 20.0;
@@ -532,10 +533,10 @@ impl Slam {
         self.tracker.extract(view);
         let t1 = self.now_ms();
         let odom_cam = odom.map(|o| o * self.t_base_cam);
-        // Motion guess: the fused odometry at the image time, in the map. The filter
-        // takes the SLAM's poses as absolute updates, so its frame *is* the map once it
-        // follows it; `t_map_odom` only carries what it has not followed yet (the start,
-        // a map jump, a relocalization). Chaining the odometry's motion since the last
+        // Motion guess: the fused odometry at the image time, moved into the map by
+        // `T_map_odom` (REP-105). The filter fuses the SLAM's poses in its own frame
+        // (`T_map_odom⁻¹ · pose`), so a map jump (loop closure, relocalization) moves
+        // `T_map_odom` and never the odometry, and this guess stays on the map. Chaining the odometry's motion since the last
         // frame onto the last SLAM pose instead would count the filter's pull towards
         // that pose a second time, and the loop would run away.
         // Without odometry: the last pose moved on by the camera's last tracked motion
@@ -691,17 +692,6 @@ impl Slam {
             _ => None,
         };
         let mut tracked = self.tracker.track_with_prior(&pred, wide, gate);
-        if tracked.is_none()
-            && let Some(o) = odom
-            && self.t_map_odom != Isometry3::identity()
-        {
-            // The filter may have re-anchored onto the map since `t_map_odom` was set.
-            let direct = o * self.t_base_cam;
-            tracked = self.tracker.track_with_prior(&direct, true, gate);
-            if tracked.is_some() {
-                self.t_map_odom = Isometry3::identity();
-            }
-        }
         if tracked.is_none() {
             // Guided matching needs a guess within its search window; a fast motion,
             // blur or a step of several frames leaves it without one. Match the recent

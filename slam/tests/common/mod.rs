@@ -357,9 +357,9 @@ pub fn evaluate_motion(
     fusion_cfg: &FusionConfig,
     seed: u64,
 ) -> MotionRow {
-    let dur = duration_s
-        .unwrap_or_else(|| motion.period_s())
-        .min(motion.period_s());
+    // A duration past the period runs a looping path (the default loop) for more laps;
+    // a path that ends stays at rest at its end.
+    let dur = duration_s.unwrap_or_else(|| motion.period_s());
     let mut frames = SimFrames::new(world, motion.clone(), dur, seed);
     let (imu, wheel) = sensors(&motion, dur, seed);
     let clock: Arc<dyn viwo_core::time::Clock> = Arc::new(viwo_core::time::MonotonicClock::new());
