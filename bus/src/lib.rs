@@ -204,6 +204,15 @@ pub const FUSION_HEALTH: Topic = Topic {
     history: 1,
     max_subscribers: MAX_SUBSCRIBERS,
 };
+/// The SLAM thread's status.
+pub const SLAM_STATUS: Topic = Topic {
+    name: "slam_status",
+    type_name: "viwo::SlamStatus",
+    description: "SLAM counts (frames, keyframes, loops) and frame-path time (1 Hz)",
+    buffer: 16,
+    history: 1,
+    max_subscribers: MAX_SUBSCRIBERS,
+};
 
 /// Every topic viwo knows.
 pub const TOPICS: &[Topic] = &[
@@ -221,6 +230,7 @@ pub const TOPICS: &[Topic] = &[
     ODOM,
     VISUAL_POSE,
     FUSION_HEALTH,
+    SLAM_STATUS,
 ];
 
 /// Looks a topic up by its short name.
@@ -293,6 +303,9 @@ impl Message for VisualPoseMsg {
 }
 impl Message for FusionHealth {
     const TOPIC: Topic = FUSION_HEALTH;
+}
+impl Message for SlamStatus {
+    const TOPIC: Topic = SLAM_STATUS;
 }
 
 /// A request type served over iceoryx2 request-response (commands that need an answer;

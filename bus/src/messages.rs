@@ -889,6 +889,49 @@ impl Serialize for VisualPoseMsg {
     }
 }
 
+/// The SLAM thread's status (1 Hz): counts since start and the frame path's time over
+/// the last interval, for a soak or a status view.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
+#[repr(C)]
+#[type_name("viwo::SlamStatus")]
+pub struct SlamStatus {
+    /// Host time of this report, ns.
+    pub t_host_ns: u64,
+    /// Frames given to the SLAM.
+    pub processed: u64,
+    /// Frames skipped (the SLAM was behind, or over `max_rate_hz`).
+    pub skipped: u64,
+    /// Frames tracked.
+    pub tracked: u64,
+    /// Frames lost (or not localized).
+    pub lost: u64,
+    /// Keyframes made.
+    pub keyframes: u64,
+    /// Nodes in the pose graph now.
+    pub graph_nodes: u64,
+    /// Loop closures accepted into the graph.
+    pub loops_accepted: u64,
+    /// Proximity links accepted.
+    pub proximity_accepted: u64,
+    /// Links refused (by the prior gate or the optimizer).
+    pub links_refused: u64,
+    /// Graph optimizations run.
+    pub optimizations: u64,
+    /// Relocalizations.
+    pub relocalizations: u64,
+    /// Visual poses published.
+    pub published: u64,
+    /// Frames processed in the last interval.
+    pub interval_frames: u64,
+    /// Mean time of the frame path (extract + track + back end) in the last interval, ms.
+    pub frame_ms_mean: f64,
+    /// The slowest frame of the last interval, ms.
+    pub frame_ms_max: f64,
+    /// The oldest a visual pose was when published (publish time − image time) in the
+    /// last interval, ms.
+    pub pose_age_ms_max: f64,
+}
+
 /// The filter's health: measurement counts, calibration and bias estimates with σ,
 /// slip state (1 Hz).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]

@@ -27,6 +27,7 @@ macro_rules! with_topic {
             "odom_combined" => $f::<viwo_bus::Odometry>($($arg),*),
             "visual_pose" => $f::<viwo_bus::VisualPoseMsg>($($arg),*),
             "fusion_health" => $f::<viwo_bus::FusionHealth>($($arg),*),
+            "slam_status" => $f::<viwo_bus::SlamStatus>($($arg),*),
             "tf" => $f::<viwo_bus::DynamicTransform>($($arg),*),
             "tf_static" => $f::<viwo_bus::StaticTransform>($($arg),*),
             "camera" => $f::<viwo_bus::RgbdFrame>($($arg),*),

@@ -9,6 +9,7 @@ mod replay_slam;
 mod sim_generate;
 mod slam_cmd;
 mod snapshot;
+mod soak;
 mod vo_cmd;
 
 use std::path::PathBuf;
@@ -165,6 +166,10 @@ enum Cmd {
     },
     /// Allan deviation of IMU data (EuRoC csv): white noise, bias instability, random walk.
     Allan(viwo_eval::cmd::AllanArgs),
+    /// Run `viwod --sim` (or watch a running daemon) for a while: a row per interval of
+    /// SLAM and fused error against the simulator's truth, visual pose rate and age,
+    /// frames, loops, keyframes, RSS, CPU and log size.
+    Soak(soak::SoakArgs),
     /// SLAM maps (the SQLite database of viwod's SLAM or `viwo eval slam --map`).
     Map {
         #[command(subcommand)]
@@ -287,6 +292,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
     let ns = cli.namespace.unwrap_or_else(viwo_bus::namespace_from_env);
     match cli.cmd {
         Cmd::Topics => bus_tools::topics(&ns)?,
+        Cmd::Soak(args) => {
+            if !soak::soak(&ns, &args, stop_flag()?)? {
+                return Ok(ExitCode::from(1));
+            }
+        }
         Cmd::Echo { topic, count } => bus_tools::echo(&ns, &topic, count, stop_flag()?)?,
         Cmd::Hz { topic, duration } => bus_tools::hz(&ns, &topic, duration, stop_flag()?)?,
         Cmd::Status { wait } => bus_tools::status(&ns, wait)?,

@@ -15,7 +15,7 @@ use std::time::Duration;
 use nalgebra::{Isometry3, Matrix6, Quaternion, Translation3, UnitQuaternion};
 use viwo_bus::{
     Bus, BusError, CameraInfo, DistortionModel, DynamicTransform, Odometry, Publisher, RgbdFrame,
-    Subscriber, VisualPoseMsg,
+    SlamStatus, Subscriber, VisualPoseMsg,
 };
 use viwo_core::component::{Component, Progress};
 use viwo_core::tf::frames;
@@ -162,13 +162,28 @@ pub struct SlamThread {
     odom: Subscriber<Odometry>,
     visual: Publisher<VisualPoseMsg>,
     tf: Publisher<DynamicTransform>,
+    status: Publisher<SlamStatus>,
     clock: Arc<dyn Clock>,
     odom_buf: VecDeque<(i64, OdomGuess)>,
     last_frame_ns: Option<u64>,
     last_status: Option<TrackingStatus>,
     counts: SlamThreadCounts,
     prior_gate: bool,
+    interval: StatusInterval,
 }
+
+/// What the status report says about the frames since the last one.
+#[derive(Debug, Clone, Copy, Default)]
+struct StatusInterval {
+    since_ns: u64,
+    frames: u64,
+    frame_ms_sum: f64,
+    frame_ms_max: f64,
+    pose_age_ms_max: f64,
+}
+
+/// Interval of the `slam_status` report, ns.
+const STATUS_PERIOD_NS: u64 = 1_000_000_000;
 
 impl std::fmt::Debug for SlamThread {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -203,12 +218,14 @@ impl SlamThread {
             odom: bus.subscriber()?,
             visual: bus.publisher()?,
             tf: bus.publisher()?,
+            status: bus.publisher()?,
             clock,
             odom_buf: VecDeque::new(),
             last_frame_ns: None,
             last_status: None,
             counts: SlamThreadCounts::default(),
             prior_gate: true,
+            interval: StatusInterval::default(),
         })
     }
 
@@ -314,7 +331,13 @@ impl SlamThread {
         if let Some(m) = visual_pose_msg(&r) {
             self.visual.publish(&m)?;
             self.counts.published += 1;
+            let age_ms = self.clock.now_ns().saturating_sub(frame.t_host_ns) as f64 * 1e-6;
+            self.interval.pose_age_ms_max = self.interval.pose_age_ms_max.max(age_ms);
         }
+        let ms = r.timings.extract_ms + r.timings.track_ms + r.timings.backend_ms;
+        self.interval.frames += 1;
+        self.interval.frame_ms_sum += ms;
+        self.interval.frame_ms_max = self.interval.frame_ms_max.max(ms);
         if r.status != TrackingStatus::NotLocalized {
             let tf = transform_msg(
                 frames::MAP,
@@ -337,6 +360,55 @@ impl SlamThread {
     }
 }
 
+impl SlamThread {
+    /// Publishes `slam_status` once per [`STATUS_PERIOD_NS`].
+    fn report_status(&mut self) -> Result<(), BusError> {
+        let now = self.clock.now_ns();
+        if self.interval.since_ns == 0 {
+            self.interval.since_ns = now;
+            return Ok(());
+        }
+        if now < self.interval.since_ns.saturating_add(STATUS_PERIOD_NS) {
+            return Ok(());
+        }
+        let st = self.slam.as_ref().map(Slam::stats).unwrap_or_default();
+        let iv = std::mem::replace(
+            &mut self.interval,
+            StatusInterval {
+                since_ns: now,
+                ..StatusInterval::default()
+            },
+        );
+        self.status.publish(&SlamStatus {
+            t_host_ns: now,
+            processed: self.counts.processed,
+            skipped: self.counts.skipped,
+            tracked: st.tracked,
+            lost: st.lost,
+            keyframes: st.keyframes,
+            graph_nodes: self
+                .slam
+                .as_ref()
+                .map_or(0, |s| s.graph().poses.len() as u64),
+            loops_accepted: st.loops_accepted,
+            proximity_accepted: st.proximity_accepted,
+            links_refused: st.links_gated + st.links_rejected_by_optimizer,
+            optimizations: st.optimizations,
+            relocalizations: st.relocalizations,
+            published: self.counts.published,
+            interval_frames: iv.frames,
+            frame_ms_mean: if iv.frames > 0 {
+                iv.frame_ms_sum / iv.frames as f64
+            } else {
+                0.0
+            },
+            frame_ms_max: iv.frame_ms_max,
+            pose_age_ms_max: iv.pose_age_ms_max,
+        })?;
+        Ok(())
+    }
+}
+
 impl Component for SlamThread {
     type Error = SlamThreadError;
 
@@ -350,6 +422,7 @@ impl Component for SlamThread {
 
     fn process(&mut self) -> Result<Progress, SlamThreadError> {
         self.camera.wait(Duration::from_millis(50))?;
+        self.report_status()?;
         self.drain_odom()?;
         if self.slam.is_none() {
             self.start_slam()?;
