@@ -79,6 +79,12 @@ pub struct TrackerConfig {
     /// New keyframe when the inliers drop below this fraction of the keyframe's first
     /// frame's (default 0.55).
     pub keyframe_inlier_ratio: f64,
+    /// On a revisit (tracked mostly on an older keyframe), move the local map along the
+    /// old keyframes (rebuilt around the pose) before making a new one, so the keyframes
+    /// grow with the area explored rather than with the laps (default true). Only with
+    /// the filter's odometry guiding tracking: for the camera alone (TUM fr1_rpy at every
+    /// 2nd frame) it was measured worse.
+    pub reuse_keyframes: bool,
     /// Largest disagreement between the tracked pose and the odometry's prediction one
     /// frame after a tracked frame, m (default 0.05). The fused odometry is accurate to
     /// millimetres over a frame; a PnP pose far from it has locked onto something that
@@ -114,6 +120,7 @@ impl Default for TrackerConfig {
             keyframe_distance_m: 0.25,
             keyframe_angle_deg: 12.0,
             keyframe_inlier_ratio: 0.55,
+            reuse_keyframes: true,
             prior_gate_m: 0.05,
             prior_gate_deg: 2.0,
             prior_gate_growth: 0.05,

@@ -232,6 +232,9 @@ pub struct Slam {
     last_tracked: Option<Isometry3<f64>>,
     last_kf: Option<u64>,
     kf_ref_inliers: usize,
+    /// On a revisit, the local map was rebuilt around the pose to load the keyframes
+    /// ahead before a new keyframe is made.
+    revisit_rebuilt: bool,
     lost_frames: u32,
     t_map_odom: Isometry3<f64>,
     localized: bool,
@@ -341,6 +344,7 @@ impl Slam {
             last_tracked: None,
             last_kf: None,
             kf_ref_inliers: 0,
+            revisit_rebuilt: false,
             lost_frames: 0,
             t_map_odom: Isometry3::identity(),
             prior_gate: true,
@@ -760,12 +764,28 @@ impl Slam {
                 // inliers with, not from the newest one: a camera that turns back to a
                 // view it has (a hand-held sweep, a robot's turn in place and back) is
                 // tracked on the old keyframe and makes no new one, so no drift is added.
-                let covis = tr
-                    .inliers_per_node
-                    .iter()
-                    .max_by_key(|(n, c)| (*c, *n))
-                    .and_then(|(n, _)| self.graph.poses.get(n))
-                    .map_or(rel, |p| p.inverse() * tr.pose);
+                // With keyframe reuse (the robot, on odometry): of the keyframes it shares
+                // at least `min_inliers` with, the nearest in pose; else the one it shares
+                // the most with (the camera alone: measured so on TUM fr1_rpy).
+                let reuse = self.cfg.tracking.reuse_keyframes && odom.is_some();
+                let covis = if reuse {
+                    tr.inliers_per_node
+                        .iter()
+                        .filter(|(_, c)| *c >= min_in)
+                        .filter_map(|(n, _)| self.graph.poses.get(n))
+                        .map(|p| p.inverse() * tr.pose)
+                        .min_by(|a, b| {
+                            (a.translation.vector.norm() + angle(a))
+                                .total_cmp(&(b.translation.vector.norm() + angle(b)))
+                        })
+                        .unwrap_or(rel)
+                } else {
+                    tr.inliers_per_node
+                        .iter()
+                        .max_by_key(|(n, c)| (*c, *n))
+                        .and_then(|(n, _)| self.graph.poses.get(n))
+                        .map_or(rel, |p| p.inverse() * tr.pose)
+                };
                 let nearest = if covis.translation.vector.norm() + angle(&covis)
                     < rel.translation.vector.norm() + angle(&rel)
                 {
@@ -785,13 +805,41 @@ impl Slam {
                 if self.kf_ref_inliers == 0 {
                     self.kf_ref_inliers = tr.inliers;
                 }
-                let need_kf = nearest.translation.vector.norm()
-                    > self.cfg.tracking.keyframe_distance_m
-                    || angle(&nearest).to_degrees() > self.cfg.tracking.keyframe_angle_deg
-                    || (tr.inliers as f64)
-                        < self.cfg.tracking.keyframe_inlier_ratio * self.kf_ref_inliers as f64
-                    || tr.inliers < 2 * min_in;
+                let far = nearest.translation.vector.norm() > self.cfg.tracking.keyframe_distance_m
+                    || angle(&nearest).to_degrees() > self.cfg.tracking.keyframe_angle_deg;
+                let thinning = (tr.inliers as f64)
+                    < self.cfg.tracking.keyframe_inlier_ratio * self.kf_ref_inliers as f64;
+                // A revisit: the frame is tracked mostly on an older keyframe near it. The
+                // map has the place; when the inliers thin out the local map moves along
+                // (rebuilt around the pose, the reference re-taken) instead of a new
+                // keyframe, so the keyframes grow with the area, not with the laps.
+                // Moving on along an old path, the keyframe ahead is loaded only when the
+                // local map is rebuilt: rebuild first (once), then decide.
+                let on_old_path = tr
+                    .inliers_per_node
+                    .iter()
+                    .max_by_key(|(n, c)| (*c, *n))
+                    .is_some_and(|(n, _)| *n < last_kf)
+                    && tr.inliers >= 2 * min_in
+                    // With the odometry guiding tracking (a robot on its laps); for the
+                    // camera alone it was measured worse (TUM fr1_rpy every 2nd frame).
+                    && reuse;
+                let revisit = on_old_path && !far;
+                let mut far = far;
+                if on_old_path && (far || thinning) && !self.revisit_rebuilt {
+                    self.local_dirty = true;
+                    self.kf_ref_inliers = 0;
+                    self.revisit_rebuilt = true;
+                    far = false;
+                } else if revisit && thinning {
+                    self.local_dirty = true;
+                    self.kf_ref_inliers = 0;
+                } else if !far && !thinning {
+                    self.revisit_rebuilt = false;
+                }
+                let need_kf = far || (thinning && !revisit) || tr.inliers < 2 * min_in;
                 if need_kf {
+                    self.revisit_rebuilt = false;
                     let d = rel.translation.vector.norm();
                     let a = angle(&rel);
                     let info = info_from_sigmas(0.004 + 0.02 * d, 0.002 + 0.02 * a);
