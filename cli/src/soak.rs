@@ -5,7 +5,7 @@
 //! loops and keyframes, the daemon's RSS and CPU, and the field log's size. Writes the
 //! rows as CSV and a plot of error and RSS (SVG) with `--out`.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -14,12 +14,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use viwo_bus::{
     Bus, DynamicTransform, FusionHealth, Odometry, SimTruth, SlamStatus, StaticTransform,
     VisualPoseMsg,
 };
-use viwo_core::tf::frames;
+use viwo_core::tf::{TfTree, frames};
 use viwo_core::time::{Clock, MonotonicClock};
 
 /// `viwo soak` arguments.
@@ -169,27 +169,10 @@ impl Pairs {
     }
 }
 
-fn iso(p: [f64; 3], [x, y, z, w]: [f64; 4]) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::from(p),
-        UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
-    )
-}
-
-/// `T_base_link_optical` from the static transforms, by walking up from the colour
-/// optical frame.
-fn mount(tf: &HashMap<String, (String, Isometry3<f64>)>) -> Option<Isometry3<f64>> {
-    let mut frame = frames::CAMERA_COLOR_OPTICAL_FRAME.to_owned();
-    let mut t = Isometry3::identity();
-    for _ in 0..8 {
-        if frame == frames::BASE_LINK {
-            return Some(t);
-        }
-        let (parent, p) = tf.get(&frame)?;
-        t = p * t;
-        frame = parent.clone();
-    }
-    None
+/// `T_base_link_optical` from the static transforms (the camera mount).
+fn mount(tf: &TfTree) -> Option<Isometry3<f64>> {
+    tf.lookup(frames::BASE_LINK, frames::CAMERA_COLOR_OPTICAL_FRAME, 0)
+        .ok()
 }
 
 /// RSS (MiB) and CPU time (s) of `pid`, from /proc.
@@ -340,7 +323,9 @@ fn watch(
     let interval = (args.interval * 1e9) as i64;
     let align_until = start + (args.align * 1e9) as i64;
     let mut truth = Truth::default();
-    let mut tf: HashMap<String, (String, Isometry3<f64>)> = HashMap::new();
+    // The static mounts (a bad one leaves the mount unknown; reported at the end).
+    let mut tf = TfTree::new(Default::default());
+    let mut cam_mount = None;
     let mut slam = Pairs::default();
     let mut fused = Pairs::default();
     // Visual poses waiting for the truth to pass their time: (t, T_map_camera).
@@ -386,24 +371,21 @@ fn watch(
             truth.push(&m);
         }
         while let Some(m) = tf_sub.recv_sample()? {
-            let t = &m.0;
-            tf.insert(
-                t.child.as_str().to_owned(),
-                (
-                    t.parent.as_str().to_owned(),
-                    iso(t.translation_m, t.rotation_xyzw),
-                ),
-            );
+            let _ = viwod::tf::apply(&mut tf, &m.0);
+            cam_mount = mount(&tf);
         }
         while let Some(m) = vis_sub.recv_sample()? {
             let t = m.t_host_ns as i64;
             ages.insert(t, (now - t) as f64 * 1e-6);
-            pending.push((t, iso(m.position_m, m.orientation_xyzw)));
+            pending.push((
+                t,
+                viwod::tf::pose_from_xyzw(m.position_m, m.orientation_xyzw),
+            ));
         }
         while let Some(m) = dyn_sub.recv_sample()? {
             let t = &m.0;
             if t.parent.as_str() == frames::MAP && t.child.as_str() == frames::ODOM {
-                map_odom.push_back((t.t_ns as i64, iso(t.translation_m, t.rotation_xyzw)));
+                map_odom.push_back((t.t_ns as i64, viwod::tf::isometry(t)));
                 while map_odom.len() > 64 {
                     map_odom.pop_front();
                 }
@@ -428,7 +410,7 @@ fn watch(
                 .find(|(tm, _)| *tm <= t)
                 .map_or_else(Isometry3::identity, |(_, x)| *x);
             if let Some(g) = truth.at(t) {
-                let in_map = t_map_odom * iso(m.position_m, m.orientation_xyzw);
+                let in_map = t_map_odom * viwod::slam_thread::odom_pose(&m);
                 fused
                     .v
                     .push((t, in_map.translation.vector, g.translation.vector));
@@ -441,7 +423,7 @@ fn watch(
         while let Some(m) = fusion_sub.recv_sample()? {
             fusion_refused = m.visual_rejected;
         }
-        if let Some(mt) = mount(&tf) {
+        if let Some(mt) = cam_mount {
             let newest = truth.t.last().copied().unwrap_or(0);
             pending.retain(|(t, p)| {
                 if *t > newest {
@@ -570,7 +552,7 @@ fn watch(
     }
     if truth.t.is_empty() && rows.iter().all(|r| r.slam_mean.is_nan()) {
         writeln!(out, "no simulator truth on the bus: errors not computed")?;
-    } else if mount(&tf).is_none() {
+    } else if cam_mount.is_none() {
         writeln!(
             out,
             "no base_link → {} on tf_static: SLAM error not computed",

@@ -5,7 +5,7 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use nalgebra::{Isometry3, Matrix6, Quaternion, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Matrix6};
 use viwo_bus::{
     Bus, BusError, DynamicTransform, FusionHealth, ImuSample, Odometry, Publisher, Subscriber,
     VisualPoseMsg, WheelSample,
@@ -39,12 +39,7 @@ pub fn wheel_input(w: &WheelSample) -> viwo_fusion::types::WheelTicks {
 /// filter's frame: the map pose moved by the message's `T_map_odom`⁻¹, so that a loop
 /// closure moves map→odom and never the fused odometry (REP-105).
 pub fn visual_input(v: &VisualPoseMsg) -> viwo_fusion::types::VisualPose {
-    let iso = |p: [f64; 3], [x, y, z, w]: [f64; 4]| {
-        Isometry3::from_parts(
-            Translation3::from(p),
-            UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
-        )
-    };
+    let iso = crate::tf::pose_from_xyzw;
     let pose = iso(v.position_m, v.orientation_xyzw);
     // A sender that leaves T_map_odom zeroed means the identity.
     let map_to_odom = if v.map_to_odom_xyzw.iter().all(|c| *c == 0.0) {

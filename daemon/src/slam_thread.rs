@@ -12,7 +12,7 @@ use std::collections::VecDeque;
 use std::sync::Arc;
 use std::time::Duration;
 
-use nalgebra::{Isometry3, Matrix6, Quaternion, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Matrix6};
 use viwo_bus::{
     Bus, BusError, CameraInfo, DistortionModel, DynamicTransform, Odometry, Publisher, RgbdFrame,
     SlamStatus, Subscriber, VisualPoseMsg,
@@ -46,11 +46,7 @@ pub enum SlamThreadError {
 
 /// `T_odom_base` of a bus odometry message.
 pub fn odom_pose(o: &Odometry) -> Isometry3<f64> {
-    let [x, y, z, w] = o.orientation_xyzw;
-    Isometry3::from_parts(
-        Translation3::from(o.position_m),
-        UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
-    )
+    crate::tf::pose_from_xyzw(o.position_m, o.orientation_xyzw)
 }
 
 /// The SLAM's intrinsics from the camera's (its lens model included); an error names a

@@ -24,13 +24,17 @@ pub fn transform_msg(
     }
 }
 
-/// T_parent_child of a bus message.
-pub fn isometry(m: &TransformMsg) -> Isometry3<f64> {
-    let [x, y, z, w] = m.rotation_xyzw;
+/// The pose of a bus message's position and orientation (x, y, z, w, ROS order).
+pub fn pose_from_xyzw(translation: [f64; 3], [x, y, z, w]: [f64; 4]) -> Isometry3<f64> {
     Isometry3::from_parts(
-        Translation3::from(m.translation_m),
+        Translation3::from(translation),
         UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
     )
+}
+
+/// T_parent_child of a bus message.
+pub fn isometry(m: &TransformMsg) -> Isometry3<f64> {
+    pose_from_xyzw(m.translation_m, m.rotation_xyzw)
 }
 
 /// Adds a bus transform to a tree (static or time-stamped).

@@ -36,14 +36,7 @@ fn main() {
             "--mode" => mode = val().parse().expect("vo, vo+wheel or viwo"),
             "--step" => step = val().parse().expect("a frame step"),
             "--seed" => seed = val().parse().expect("a seed"),
-            "--config" => {
-                let path = val();
-                let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
-                let v: toml::Value =
-                    toml::from_str(&text).unwrap_or_else(|e| panic!("{path}: {e}"));
-                let table = v.get("slam").cloned().unwrap_or(v);
-                slam = table.try_into().unwrap_or_else(|e| panic!("{path}: {e}"));
-            }
+            "--config" => slam = common::slam_config_file(&val()),
             // cargo bench passes --bench
             "--bench" => {}
             o => panic!("unknown argument {o}"),

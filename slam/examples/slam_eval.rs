@@ -46,16 +46,7 @@ fn main() {
             "--no-dense" => slam.dense.enabled = false,
             // the keys of the daemon's [slam] section (or a file with a [slam] table)
             "--config" => {
-                let path = args.next().expect("--config SLAM.toml");
-                let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
-                let v: toml::Value =
-                    toml::from_str(&text).unwrap_or_else(|e| panic!("{path}: {e}"));
-                slam = v
-                    .get("slam")
-                    .cloned()
-                    .unwrap_or(v)
-                    .try_into()
-                    .unwrap_or_else(|e| panic!("{path}: {e}"));
+                slam = common::slam_config_file(&args.next().expect("--config SLAM.toml"))
             }
             "--seeds" => {
                 let v = args.next().expect("--seeds A-B");

@@ -54,14 +54,7 @@ fn main() {
                     .map(|m| m.parse().expect("vo, vo+wheel or viwo"))
                     .collect()
             }
-            "--config" => {
-                let path = val();
-                let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
-                let v: toml::Value =
-                    toml::from_str(&text).unwrap_or_else(|e| panic!("{path}: {e}"));
-                let table = v.get("slam").cloned().unwrap_or(v);
-                slam = table.try_into().unwrap_or_else(|e| panic!("{path}: {e}"));
-            }
+            "--config" => slam = common::slam_config_file(&val()),
             // the spans of lost frames of every run, on stderr
             "--verbose" => verbose = true,
             o => panic!("unknown argument {o}"),

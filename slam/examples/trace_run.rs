@@ -25,12 +25,9 @@ fn main() {
     let secs: Option<f64> = args.next().map(|s| s.parse().expect("seconds"));
     let step: usize = args.next().map_or(1, |s| s.parse().expect("step"));
     // Optional fifth argument: a SLAM configuration (TOML, the keys of `[slam]`).
-    let slam: SlamConfig = args.next().map_or_else(SlamConfig::default, |path| {
-        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
-        let v: toml::Value = toml::from_str(&text).unwrap_or_else(|e| panic!("{path}: {e}"));
-        let table = v.get("slam").cloned().unwrap_or(v);
-        table.try_into().unwrap_or_else(|e| panic!("{path}: {e}"))
-    });
+    let slam: SlamConfig = args
+        .next()
+        .map_or_else(SlamConfig::default, |path| common::slam_config_file(&path));
     let (motion, result): (Arc<dyn Motion>, _) = match name.strip_prefix("seed:") {
         Some(seed) => {
             let seed = seed.parse().expect("a seed");

@@ -101,18 +101,6 @@ impl BlockCholesky {
         self.rows.iter().map(Vec::len).sum()
     }
 
-    /// Sets every value to zero, pattern kept.
-    pub fn clear(&mut self) {
-        for d in &mut self.diag {
-            *d = Matrix6::zeros();
-        }
-        for c in &mut self.off {
-            for b in c {
-                *b = Matrix6::zeros();
-            }
-        }
-    }
-
     /// Adds `block` at block row `i`, column `j` (original indices) and its transpose at
     /// (j, i); `i == j` adds to the diagonal block. A pair outside the pattern given to
     /// [`BlockCholesky::new`] is a programming error (panics).

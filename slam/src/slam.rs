@@ -540,9 +540,10 @@ impl Slam {
         // Motion guess: the fused odometry at the image time, moved into the map by
         // `T_map_odom` (REP-105). The filter fuses the SLAM's poses in its own frame
         // (`T_map_odom⁻¹ · pose`), so a map jump (loop closure, relocalization) moves
-        // `T_map_odom` and never the odometry, and this guess stays on the map. Chaining the odometry's motion since the last
-        // frame onto the last SLAM pose instead would count the filter's pull towards
-        // that pose a second time, and the loop would run away.
+        // `T_map_odom` and never the odometry, and this guess stays on the map. Chaining
+        // the odometry's motion since the last frame onto the last SLAM pose instead
+        // would count the filter's pull towards that pose a second time, and the loop
+        // would run away.
         // Without odometry: the last pose moved on by the camera's last tracked motion
         // (constant velocity, as ORB-SLAM's motion model), or the last pose.
         let pred = match (odom_cam, self.last_pose) {
@@ -760,13 +761,13 @@ impl Slam {
                 self.last_tracked = Some(tr.pose);
                 let kf_pose = self.graph.poses.get(&last_kf).copied().unwrap_or(tr.pose);
                 let rel = kf_pose.inverse() * tr.pose;
-                // Distance and angle count from the keyframe the frame shares the most
-                // inliers with, not from the newest one: a camera that turns back to a
-                // view it has (a hand-held sweep, a robot's turn in place and back) is
-                // tracked on the old keyframe and makes no new one, so no drift is added.
-                // With keyframe reuse (the robot, on odometry): of the keyframes it shares
-                // at least `min_inliers` with, the nearest in pose; else the one it shares
-                // the most with (the camera alone: measured so on TUM fr1_rpy).
+                // Distance and angle count from a keyframe the frame is tracked on, not
+                // from the newest one: a camera that turns back to a view it has (a
+                // hand-held sweep, a robot's turn in place and back) is tracked on the old
+                // keyframe and makes no new one, so no drift is added. With keyframe reuse
+                // (the robot, on odometry) that is the nearest in pose of those it shares
+                // at least `min_inliers` with; else the one it shares the most with (the
+                // camera alone: measured so on TUM fr1_rpy).
                 let reuse = self.cfg.tracking.reuse_keyframes && odom.is_some();
                 let covis = if reuse {
                     tr.inliers_per_node
@@ -805,16 +806,16 @@ impl Slam {
                 if self.kf_ref_inliers == 0 {
                     self.kf_ref_inliers = tr.inliers;
                 }
-                let far = nearest.translation.vector.norm() > self.cfg.tracking.keyframe_distance_m
+                let mut far = nearest.translation.vector.norm()
+                    > self.cfg.tracking.keyframe_distance_m
                     || angle(&nearest).to_degrees() > self.cfg.tracking.keyframe_angle_deg;
                 let thinning = (tr.inliers as f64)
                     < self.cfg.tracking.keyframe_inlier_ratio * self.kf_ref_inliers as f64;
-                // A revisit: the frame is tracked mostly on an older keyframe near it. The
-                // map has the place; when the inliers thin out the local map moves along
-                // (rebuilt around the pose, the reference re-taken) instead of a new
-                // keyframe, so the keyframes grow with the area, not with the laps.
-                // Moving on along an old path, the keyframe ahead is loaded only when the
-                // local map is rebuilt: rebuild first (once), then decide.
+                // A revisit: the frame is tracked mostly on an older keyframe. The map has
+                // the place; when the inliers thin out, or the keyframe ahead is not in the
+                // local map yet (it is loaded only by a rebuild), the local map moves along
+                // (rebuilt around the pose, the reference re-taken) before a new keyframe
+                // is made, so the keyframes grow with the area, not with the laps.
                 let on_old_path = tr
                     .inliers_per_node
                     .iter()
@@ -825,7 +826,6 @@ impl Slam {
                     // camera alone it was measured worse (TUM fr1_rpy every 2nd frame).
                     && reuse;
                 let revisit = on_old_path && !far;
-                let mut far = far;
                 if on_old_path && (far || thinning) && !self.revisit_rebuilt {
                     self.local_dirty = true;
                     self.kf_ref_inliers = 0;

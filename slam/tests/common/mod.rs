@@ -398,6 +398,19 @@ pub fn evaluate_motion(
     }
 }
 
+/// A SLAM configuration from a TOML file holding the keys of the daemon's `[slam]`
+/// section (a file with a `[slam]` table works too); panics naming the file on an error
+/// (the examples' and benchmarks' `--config`).
+pub fn slam_config_file(path: &str) -> SlamConfig {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let v: toml::Value = toml::from_str(&text).unwrap_or_else(|e| panic!("{path}: {e}"));
+    v.get("slam")
+        .cloned()
+        .unwrap_or(v)
+        .try_into()
+        .unwrap_or_else(|e| panic!("{path}: {e}"))
+}
+
 /// The random path of `seed` in `world` (viwo-sim's generator, default limits), lasting
 /// at least `seconds`.
 pub fn suite_path(world: WorldName, seconds: f64, seed: u64) -> viwo_sim::random_path::RandomPath {
