@@ -145,7 +145,7 @@ fn runs_as_an_unprivileged_user_with_iceoryx2_working() {
         &format!("{d}/viwod"),
         "--sim",
         "--duration",
-        "8",
+        "12",
         "--sim-dir",
         &format!("{d}/sim"),
     ])
@@ -153,6 +153,14 @@ fn runs_as_an_unprivileged_user_with_iceoryx2_working() {
     .stderr(std::process::Stdio::piped())
     .spawn()
     .unwrap();
+    // Measure once the stream runs: the first samples after start-up arrive in a
+    // burst (the pty's backlog), which a 4 s window would count as rate.
+    let streaming = (0..6).any(|_| {
+        as_nobody(&[&format!("{d}/viwo"), "hz", "imu", "--duration", "1"])
+            .output()
+            .is_ok_and(|o| o.status.success())
+    });
+    assert!(streaming, "no imu samples from viwod as nobody within 6 s");
     let out = as_nobody(&[&format!("{d}/viwo"), "hz", "imu", "--duration", "4"])
         .output()
         .unwrap();
