@@ -14,24 +14,101 @@ use viwo_core::time::{Clock, MonotonicClock};
 use viwo_record::reader::LogFile;
 use viwo_record::ros;
 
-/// `viwo log info FILE`: topics, counts, rates, duration (like `mcap info`).
-pub fn info(path: &Path) -> Result<()> {
-    let log = LogFile::open(path)?;
-    let info = log.info()?;
+/// `viwo log info PATH [--config FILE]`: topics, counts, rates, MB and MB/h (like `mcap
+/// info`) of one log file (with its camera twin) or of every file in a log directory;
+/// for a directory also how many hours of each class the configured caps keep at the
+/// measured rates.
+pub fn info(path: &Path, config: Option<&Path>) -> Result<()> {
     let mut out = std::io::stdout().lock();
-    writeln!(
-        out,
-        "file:     {} ({:.1} MB, {})",
-        path.display(),
-        info.size as f64 / 1e6,
-        if info.complete {
-            "complete"
-        } else {
-            "cut short: `viwo log recover` makes it complete"
+    let files = if path.is_dir() {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(path)
+            .with_context(|| format!("log directory {}", path.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+            // a camera file is read with its core file; an orphan (its core file
+            // deleted by hand) on its own
+            .filter(|p| {
+                !viwo_record::log::is_camera_file(p) || !core_of(p).is_some_and(|c| c.exists())
+            })
+            .collect();
+        v.sort();
+        if v.is_empty() {
+            bail!("{}: no .mcap files", path.display());
         }
-    )?;
-    let Some((first, last)) = info.span_ns() else {
+        v
+    } else {
+        vec![path.to_path_buf()]
+    };
+    let mut topics: std::collections::BTreeMap<String, viwo_record::reader::TopicInfo> =
+        Default::default();
+    let (mut size, mut span_s, mut incomplete) = (0u64, 0.0f64, Vec::new());
+    let (mut first, mut last) = (u64::MAX, 0u64);
+    for (i, f) in files.iter().enumerate() {
+        if files.len() > 1 {
+            eprint!("\rreading {} of {} files ...", i + 1, files.len());
+        }
+        let log = LogFile::open(f)?;
+        let info = log.info()?;
+        size += info.size;
         if !info.complete {
+            incomplete.push(f.clone());
+        }
+        if let Some((a, b)) = info.span_ns() {
+            span_s += (b - a) as f64 / 1e9;
+            first = first.min(a);
+            last = last.max(b);
+        }
+        for (name, t) in info.topics {
+            let e = topics
+                .entry(name)
+                .or_insert_with(|| viwo_record::reader::TopicInfo {
+                    schema: t.schema.clone(),
+                    first_ns: t.first_ns,
+                    ..Default::default()
+                });
+            e.count += t.count;
+            e.bytes += t.bytes;
+            e.first_ns = e.first_ns.min(t.first_ns);
+            e.last_ns = e.last_ns.max(t.last_ns);
+        }
+        if files.len() == 1 {
+            let twin = log
+                .camera_path()
+                .map(|p| format!(" + {}", p.display()))
+                .unwrap_or_default();
+            writeln!(
+                out,
+                "file:     {}{twin} ({:.1} MB, {})",
+                f.display(),
+                info.size as f64 / 1e6,
+                if info.complete {
+                    "complete"
+                } else {
+                    "cut short: `viwo log recover` makes it complete"
+                }
+            )?;
+        }
+    }
+    if files.len() > 1 {
+        eprintln!();
+        writeln!(
+            out,
+            "directory: {} ({} logs, {:.1} MB{})",
+            path.display(),
+            files.len(),
+            size as f64 / 1e6,
+            if incomplete.is_empty() {
+                String::new()
+            } else {
+                format!(
+                    "; {} cut short, `viwo log recover` makes them complete",
+                    incomplete.len()
+                )
+            }
+        )?;
+    }
+    if topics.is_empty() {
+        if !incomplete.is_empty() {
             bail!(
                 "{}: not an MCAP log, or damaged from its first record",
                 path.display()
@@ -39,40 +116,247 @@ pub fn info(path: &Path) -> Result<()> {
         }
         writeln!(out, "no messages")?;
         return Ok(());
-    };
-    let dur = (last - first) as f64 / 1e9;
+    }
     writeln!(
         out,
-        "duration: {dur:.3} s  (log time {:.3} .. {:.3} s, host monotonic)",
+        "duration: {span_s:.3} s logged  (log time {:.3} .. {:.3} s, host monotonic)",
         first as f64 / 1e9,
         last as f64 / 1e9
     )?;
-    writeln!(out, "messages: {}", info.messages())?;
     writeln!(
         out,
-        "{:<30} {:<38} {:>9} {:>10} {:>10}",
-        "TOPIC", "SCHEMA", "COUNT", "RATE Hz", "MB"
+        "messages: {}",
+        topics.values().map(|t| t.count).sum::<u64>()
     )?;
-    for (topic, t) in &info.topics {
-        let span = (t.last_ns - t.first_ns) as f64 / 1e9;
-        let rate = if t.count > 1 && span > 0.0 {
-            (t.count - 1) as f64 / span
+    writeln!(
+        out,
+        "{:<40} {:<36} {:>9} {:>9} {:>10} {:>9}",
+        "TOPIC", "SCHEMA", "COUNT", "RATE Hz", "MB", "MB/h"
+    )?;
+    let per_h = |bytes: u64| {
+        if span_s > 0.0 {
+            bytes as f64 / 1e6 / (span_s / 3600.0)
+        } else {
+            0.0
+        }
+    };
+    let (mut cam_bytes, mut core_bytes) = (0u64, 0u64);
+    for (topic, t) in &topics {
+        let rate = if t.count > 1 && span_s > 0.0 {
+            t.count as f64 / span_s
         } else {
             0.0
         };
+        if viwo_record::compressed::plane_of(topic).is_some() {
+            cam_bytes += t.bytes;
+        } else {
+            core_bytes += t.bytes;
+        }
         writeln!(
             out,
-            "{topic:<30} {:<38} {:>9} {rate:>10.2} {:>10.2}",
+            "{topic:<40} {:<36} {:>9} {rate:>9.2} {:>10.2} {:>9.1}",
             t.schema,
             t.count,
-            t.bytes as f64 / 1e6
+            t.bytes as f64 / 1e6,
+            per_h(t.bytes)
+        )?;
+    }
+    // On disk the classes are their files (MCAP chunks are compressed): split the file
+    // sizes by class.
+    let (mut core_disk, mut cam_disk) = (0u64, 0u64);
+    for f in &files {
+        let len = |p: &Path| std::fs::metadata(p).map(|m| m.len()).unwrap_or(0);
+        if viwo_record::log::is_camera_file(f) {
+            cam_disk += len(f);
+        } else {
+            core_disk += len(f);
+            if let Some(t) = viwo_record::log::camera_twin(f).filter(|t| t.exists()) {
+                cam_disk += len(&t);
+            }
+        }
+    }
+    writeln!(
+        out,
+        "on disk: core {:.1} MB/h (payload {:.1} MB/h), camera {:.1} MB/h (payload {:.1} MB/h), \
+         {:.2} MB/s in all",
+        per_h(core_disk),
+        per_h(core_bytes),
+        per_h(cam_disk),
+        per_h(cam_bytes),
+        if span_s > 0.0 {
+            (core_disk + cam_disk) as f64 / 1e6 / span_s
+        } else {
+            0.0
+        }
+    )?;
+    let cfg = match config {
+        Some(p) => viwod::Config::load(p, viwod::Mode::Sim)?.log,
+        None => viwo_record::LogConfig::default(),
+    };
+    if cfg.max_total_mib > 0.0 && span_s > 0.0 {
+        let mb = |mib: f64| mib * 1024.0 * 1024.0 / 1e6;
+        let cam_cap = mb(cfg.camera_max_total_mib);
+        // with camera files the camera fills its share; without, the core has it all
+        let core_cap = if cam_disk > 0 {
+            mb(cfg.max_total_mib) - cam_cap
+        } else {
+            mb(cfg.max_total_mib)
+        };
+        let hours = |cap_mb: f64, per_h: f64| {
+            if per_h > 0.0 {
+                format!("{:.1} h", cap_mb / per_h)
+            } else {
+                "unbounded".to_string()
+            }
+        };
+        writeln!(
+            out,
+            "at these rates the caps (max_total_mib {}, camera_max_total_mib {}{}) keep: \
+             core {}, camera {}",
+            cfg.max_total_mib,
+            cfg.camera_max_total_mib,
+            if config.is_some() {
+                ""
+            } else {
+                ", the defaults"
+            },
+            hours(core_cap, per_h(core_disk)),
+            hours(cam_cap, per_h(cam_disk)),
         )?;
     }
     Ok(())
 }
 
-/// `viwo log recover FILE`.
+/// `viwo log compress IN --out-dir DIR [--config FILE]`: rewrites a log (with its
+/// camera file) as the recorder writes it with `camera_format = "compressed"`: the raw
+/// camera images as JPEG colour and PNG depth at `[log]`'s `camera_max_hz` and
+/// `jpeg_quality`, into their own camera file; every other message copied as it is
+/// (log and publish times kept). Shrinks an old raw log, and gives the compressed twin
+/// of the same run for comparing replays.
+pub fn compress(input: &Path, out_dir: &Path, config: Option<&Path>) -> Result<()> {
+    use viwo_record::cdr::CdrWriter;
+    use viwo_record::compressed::{self as images, FrameView, ImageEncoder, Plane};
+    use viwo_record::recorder::{channel_of, channels};
+    let mut cfg = match config {
+        Some(p) => viwod::Config::load(p, viwod::Mode::Sim)?.log,
+        None => viwo_record::LogConfig::default(),
+    };
+    cfg.camera_format = viwo_record::log::CameraFormat::Compressed;
+    let log = LogFile::open(input)?;
+    let scan = read_samples(&log)?.camera;
+    let size = frame_size(&scan);
+    let wall_s = viwo_core::time::wall_clock_unix_s();
+    let mut w = viwo_record::LogWriter::new(cfg.clone(), out_dir, wall_s)?;
+    let mut enc = ImageEncoder::new();
+    let mut gate = viwo_record::log::RateGate::new(cfg.camera_max_hz);
+    let mut cdr = CdrWriter::new();
+    let mut color: (Option<u64>, Vec<u8>) = (None, Vec::new());
+    let mut depth: (Option<u64>, Vec<u16>) = (None, Vec::new());
+    let (mut copied, mut frames, mut kept, mut bad, mut unknown) = (0u64, 0u64, 0u64, 0u64, 0u64);
+    for m in log.messages()? {
+        let m = m.as_logged();
+        let Some(plane) = images::plane_of(m.topic) else {
+            match channel_of(m.topic) {
+                Some(ch) => {
+                    w.write(ch, m.log_time_ns, m.publish_time_ns, m.data)?;
+                    copied += 1;
+                }
+                None => unknown += 1,
+            }
+            continue;
+        };
+        let Some((width, height)) = size else {
+            bad += 1;
+            continue;
+        };
+        let r = match plane {
+            Plane::Color => images::decode_color(m.topic, m.data, width, height, &mut color.1)
+                .map(|t| color.0 = Some(t)),
+            Plane::Depth => images::decode_depth(m.topic, m.data, width, height, &mut depth.1)
+                .map(|t| depth.0 = Some(t)),
+        };
+        if r.is_err() {
+            bad += 1;
+            continue;
+        }
+        let (Some(tc), Some(td)) = (color.0, depth.0) else {
+            continue;
+        };
+        if tc != td {
+            continue;
+        }
+        frames += 1;
+        (color.0, depth.0) = (None, None);
+        if !gate.pass(tc) {
+            continue;
+        }
+        let f = FrameView {
+            t_ns: tc,
+            width,
+            height,
+            depth_scale_m: ros::DEPTH_UNIT_M as f32,
+            rgb: &color.1,
+            depth: &depth.1,
+        };
+        cdr.reset();
+        enc.color(&f, cfg.jpeg_quality, &mut cdr)?;
+        w.write(&channels::COLOR_JPEG, m.log_time_ns, tc, cdr.bytes())?;
+        cdr.reset();
+        enc.depth(&f, &mut cdr)?;
+        w.write(&channels::DEPTH_PNG, m.log_time_ns, tc, cdr.bytes())?;
+        kept += 1;
+    }
+    w.finish()?;
+    let in_mb: u64 = std::iter::once(log.path())
+        .chain(log.camera_path())
+        .map(|p| std::fs::metadata(p).map_or(0, |m| m.len()))
+        .sum();
+    let out_mb: u64 = w
+        .finished_files()
+        .iter()
+        .map(|p| std::fs::metadata(p).map_or(0, |m| m.len()))
+        .sum();
+    println!(
+        "{} ({:.1} MB) → {} files in {} ({:.1} MB): {copied} messages copied, {kept} of {frames} \
+         RGB-D frames compressed (camera_max_hz {}, jpeg_quality {})",
+        input.display(),
+        in_mb as f64 / 1e6,
+        w.finished_files().len(),
+        out_dir.display(),
+        out_mb as f64 / 1e6,
+        cfg.camera_max_hz,
+        cfg.jpeg_quality
+    );
+    for f in w.finished_files() {
+        println!("  {}", f.display());
+    }
+    if bad + unknown > 0 {
+        eprintln!(
+            "{}: {bad} camera images could not be decoded (or had no camera_info) and \
+             {unknown} messages on topics the recorder does not write were left out",
+            input.display()
+        );
+    }
+    Ok(())
+}
+
+/// The core file of a camera file (`X.camera.mcap` → `X.mcap`).
+fn core_of(camera: &Path) -> Option<PathBuf> {
+    let name = camera.file_name()?.to_str()?;
+    let stem = name.strip_suffix(viwo_record::log::CAMERA_SUFFIX)?;
+    Some(camera.with_file_name(format!("{stem}.mcap")))
+}
+
+/// `viwo log recover FILE`: the file and, when it has one, its camera twin.
 pub fn recover(path: &Path) -> Result<()> {
+    recover_one(path)?;
+    if let Some(twin) = viwo_record::log::camera_twin(path).filter(|t| t.exists()) {
+        recover_one(&twin)?;
+    }
+    Ok(())
+}
+
+fn recover_one(path: &Path) -> Result<()> {
     let r = viwo_record::recover(path)?;
     if r.was_complete {
         println!(
@@ -181,7 +465,7 @@ pub fn replay(
     looping: bool,
     stop: Arc<AtomicBool>,
 ) -> Result<()> {
-    use crate::replay_slam::{CAMERA_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC};
+    use viwo_record::compressed::{self as images, Plane, topics};
     if !(rate > 0.0 && rate.is_finite()) {
         bail!("--rate must be > 0, got {rate}");
     }
@@ -213,17 +497,17 @@ pub fn replay(
         let t_start = clock.now_ns();
         let mut t_log0: Option<u64> = None;
         let (mut n_imu, mut n_wheel, mut n_frames) = (0u64, 0u64, 0u64);
-        let mut color: Option<(u64, Vec<u8>)> = None;
-        let mut depth: Option<(u64, Vec<u8>)> = None;
+        // the latest decoded image of each plane: stamp (None once used) and pixels
+        let mut color: (Option<u64>, Vec<u8>) = (None, Vec::new());
+        let mut depth: (Option<u64>, Vec<u16>) = (None, Vec::new());
+        let mut bad_images = 0u64;
         for m in log.messages()? {
             if stop.load(Ordering::Relaxed) {
                 return Ok(());
             }
             let topic = m.topic();
-            let wanted = matches!(
-                topic,
-                "/viwo/imu" | "/viwo/wheel" | COLOR_TOPIC | DEPTH_TOPIC | CAMERA_INFO_TOPIC
-            );
+            let wanted = matches!(topic, "/viwo/imu" | "/viwo/wheel" | topics::CAMERA_INFO)
+                || images::plane_of(topic).is_some();
             if !wanted {
                 continue;
             }
@@ -244,45 +528,61 @@ pub fn replay(
                         n_wheel += 1;
                     }
                 }
-                CAMERA_INFO_TOPIC => {
+                topics::CAMERA_INFO => {
                     if let Ok(c) = ros::decode_camera_info(m.data()) {
                         info_pub.publish(&CameraInfo { fps, ..c })?;
                     }
                 }
                 _ => {
-                    let Ok(im) = ros::decode_image(m.data()) else {
+                    let Some((w, h)) = frame_size(&s.camera) else {
                         continue;
                     };
-                    let slot = if topic == COLOR_TOPIC {
-                        &mut color
-                    } else {
-                        &mut depth
+                    let Ok((plane, tm)) = images::image_stamp(topic, m.data()) else {
+                        continue;
                     };
-                    *slot = Some((im.t_ns, im.data.to_vec()));
-                    if let (Some((tc, c)), Some((td, d))) = (&color, &depth)
+                    let ok = match plane {
+                        Plane::Color => {
+                            images::decode_color(topic, m.data(), w, h, &mut color.1).is_ok()
+                        }
+                        Plane::Depth => {
+                            images::decode_depth(topic, m.data(), w, h, &mut depth.1).is_ok()
+                        }
+                    };
+                    if !ok {
+                        bad_images += 1;
+                        continue;
+                    }
+                    match plane {
+                        Plane::Color => color.0 = Some(tm),
+                        Plane::Depth => depth.0 = Some(tm),
+                    }
+                    if let (Some(tc), Some(td)) = (color.0, depth.0)
                         && tc == td
-                        && let Some((w, h)) = frame_size(c.len(), d.len(), &s.camera)
                     {
                         n_frames += 1;
                         frame_pub.publish_in_place(|f| {
                             f.seq = n_frames;
-                            f.t_host_ns = *tc;
+                            f.t_host_ns = tc;
                             f.t_rx_ns = t;
-                            f.t_device_ns = *tc;
+                            f.t_device_ns = tc;
                             f.color_format = ColorFormat::Rgb8 as u32;
                             f.depth_scale_m = ros::DEPTH_UNIT_M as f32;
                             f.flags = RgbdFrame::HAS_COLOR | RgbdFrame::HAS_DEPTH;
                             let (rgb, dep) = f.images_mut(w, h);
-                            rgb.copy_from_slice(&c[..rgb.len()]);
-                            for (v, b) in dep.iter_mut().zip(d.chunks_exact(2)) {
-                                *v = u16::from_le_bytes([b[0], b[1]]);
-                            }
+                            rgb.copy_from_slice(&color.1[..rgb.len()]);
+                            dep.copy_from_slice(&depth.1[..dep.len()]);
                         })?;
-                        color = None;
-                        depth = None;
+                        color.0 = None;
+                        depth.0 = None;
                     }
                 }
             }
+        }
+        if bad_images > 0 {
+            eprintln!(
+                "{}: {bad_images} camera images could not be decoded and were skipped",
+                path.display()
+            );
         }
         eprintln!(
             "replayed {n_imu} imu, {n_wheel} wheel samples and {n_frames} camera frames in {:.2} s, pass {pass}",
@@ -294,17 +594,14 @@ pub fn replay(
     }
 }
 
-/// Width and height of a logged frame whose color has `rgb` bytes and depth `depth`
-/// bytes: camera_info's, if they match it and fit a bus frame.
-fn frame_size(
-    rgb: usize,
-    depth: usize,
-    cam: &crate::replay_slam::CameraScan,
-) -> Option<(u32, u32)> {
+/// Width and height of the logged frames: camera_info's, if they fit a bus frame.
+fn frame_size(cam: &crate::replay_slam::CameraScan) -> Option<(u32, u32)> {
     let c = cam.info.as_ref()?;
-    let n = c.width as usize * c.height as usize;
-    let fits = c.width as usize <= MAX_IMAGE_WIDTH && c.height as usize <= MAX_IMAGE_HEIGHT;
-    (fits && rgb == 3 * n && depth == 2 * n).then_some((c.width, c.height))
+    let fits = c.width > 0
+        && c.height > 0
+        && c.width as usize <= MAX_IMAGE_WIDTH
+        && c.height as usize <= MAX_IMAGE_HEIGHT;
+    fits.then_some((c.width, c.height))
 }
 
 /// What `viwo replay --pipeline` writes and runs.

@@ -204,10 +204,26 @@ enum EvalCmd {
 
 #[derive(Debug, Subcommand)]
 enum LogCmd {
-    /// Topics, counts, rates, duration (like `mcap info`).
+    /// Topics, counts, rates, MB and MB/h (like `mcap info`) of a log file (with its
+    /// camera file) or a log directory, and how many hours the size caps keep.
     Info {
-        /// The MCAP log.
+        /// An MCAP log, or a directory of them.
         file: PathBuf,
+        /// The daemon config whose [log] caps to apply (default: the built-in caps).
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+    },
+    /// Rewrite a log with its camera images compressed (JPEG colour, PNG depth), as the
+    /// recorder writes them with camera_format = "compressed".
+    Compress {
+        /// The MCAP log (its camera file is read with it).
+        file: PathBuf,
+        /// Write the new files here.
+        #[arg(long, value_name = "DIR")]
+        out_dir: PathBuf,
+        /// The daemon config whose [log] settings to apply (camera_max_hz, jpeg_quality).
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
     },
     /// Rewrite a file cut short (crash, power loss, full disk) into a complete one.
     Recover {
@@ -320,8 +336,16 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Tf { wait } => bus_tools::tf(&ns, wait)?,
         Cmd::Snapshot { out, timeout } => snapshot::run(&ns, &out, timeout)?,
         Cmd::Log {
-            cmd: LogCmd::Info { file },
-        } => log_cmd::info(&file)?,
+            cmd: LogCmd::Info { file, config },
+        } => log_cmd::info(&file, config.as_deref())?,
+        Cmd::Log {
+            cmd:
+                LogCmd::Compress {
+                    file,
+                    out_dir,
+                    config,
+                },
+        } => log_cmd::compress(&file, &out_dir, config.as_deref())?,
         Cmd::Log {
             cmd: LogCmd::Recover { file },
         } => log_cmd::recover(&file)?,

@@ -18,12 +18,7 @@ use viwo_record::{LogFile, Messages};
 use viwo_slam::offline::{self, FrameSource, OfflineOptions, SensorStreams};
 use viwo_slam::{Intrinsics, Slam, SlamError, SlamMode};
 
-/// The logged image topics.
-pub const COLOR_TOPIC: &str = "/camera/color/image_raw";
-/// See [`COLOR_TOPIC`].
-pub const DEPTH_TOPIC: &str = "/camera/depth/image_raw";
-/// See [`COLOR_TOPIC`].
-pub const CAMERA_INFO_TOPIC: &str = "/camera/color/camera_info";
+use viwo_record::compressed::{self as images, Plane, topics};
 
 /// What the first pass over the log found for the SLAM.
 #[derive(Debug, Default)]
@@ -41,17 +36,17 @@ pub struct CameraScan {
 impl CameraScan {
     /// Notes one message of the first pass.
     pub fn note(&mut self, topic: &str, data: &[u8]) {
-        match topic {
-            COLOR_TOPIC | DEPTH_TOPIC => match ros::decode_image(data) {
-                Ok(im) if topic == COLOR_TOPIC => self.color.push(im.t_ns),
-                Ok(im) => self.depth.push(im.t_ns),
+        if images::plane_of(topic).is_some() {
+            match images::image_stamp(topic, data) {
+                Ok((Plane::Color, t)) => self.color.push(t),
+                Ok((Plane::Depth, t)) => self.depth.push(t),
                 Err(_) => self.bad += 1,
-            },
-            CAMERA_INFO_TOPIC if self.info.is_none() => match ros::decode_camera_info(data) {
+            }
+        } else if topic == topics::CAMERA_INFO && self.info.is_none() {
+            match ros::decode_camera_info(data) {
                 Ok(c) => self.info = Some(c),
                 Err(_) => self.bad += 1,
-            },
-            _ => {}
+            }
         }
     }
 
@@ -86,34 +81,6 @@ struct LogFrames<'a> {
 impl LogFrames<'_> {
     fn err(&self, what: String) -> SlamError {
         SlamError::Camera(format!("{}: {what}", self.path.display()))
-    }
-
-    /// Checks an image against the camera and returns its pixels.
-    fn pixels<'m>(
-        &self,
-        im: &ros::ImageView<'m>,
-        encoding: &str,
-        bpp: u32,
-    ) -> Result<&'m [u8], SlamError> {
-        let (w, h) = (self.k.width, self.k.height);
-        if im.encoding != encoding || im.width != w || im.height != h {
-            return Err(self.err(format!(
-                "image at {:.3} s is {}×{} {}, the camera_info says {w}×{h} ({encoding})",
-                im.t_ns as f64 * 1e-9,
-                im.width,
-                im.height,
-                im.encoding
-            )));
-        }
-        let row = (w * bpp) as usize;
-        if im.step as usize == row {
-            return Ok(&im.data[..row * h as usize]);
-        }
-        Err(self.err(format!(
-            "image at {:.3} s has rows of {} bytes, not {row}",
-            im.t_ns as f64 * 1e-9,
-            im.step
-        )))
     }
 }
 
@@ -158,26 +125,29 @@ impl FrameSource for LogFrames<'_> {
                 )));
             };
             let topic = m.topic();
-            if topic != COLOR_TOPIC && topic != DEPTH_TOPIC {
-                continue;
-            }
-            // The first pass decoded these: an image that fails now was not a frame.
-            let Ok(im) = ros::decode_image(m.data()) else {
+            let Some(plane) = images::plane_of(topic) else {
                 continue;
             };
-            if im.t_ns != want {
-                continue;
+            // The first pass read these stamps: an image that fails now was not a frame.
+            match images::image_stamp(topic, m.data()) {
+                Ok((_, t)) if t == want => {}
+                _ => continue,
             }
-            if topic == COLOR_TOPIC {
-                let px = self.pixels(&im, "rgb8", 3)?;
-                self.color = Some((im.t_ns, px.to_vec()));
-            } else {
-                let px = self.pixels(&im, "16UC1", 2)?;
-                let d = px
-                    .chunks_exact(2)
-                    .map(|b| u16::from_le_bytes([b[0], b[1]]))
-                    .collect();
-                self.depth = Some((im.t_ns, d));
+            let (w, h) = (self.k.width, self.k.height);
+            let at = |e: images::CodecError| {
+                self.err(format!("image at {:.3} s: {e}", want as f64 * 1e-9))
+            };
+            match plane {
+                Plane::Color => {
+                    let mut px = Vec::new();
+                    images::decode_color(topic, m.data(), w, h, &mut px).map_err(at)?;
+                    self.color = Some((want, px));
+                }
+                Plane::Depth => {
+                    let mut d = Vec::new();
+                    images::decode_depth(topic, m.data(), w, h, &mut d).map_err(at)?;
+                    self.depth = Some((want, d));
+                }
             }
         }
     }
@@ -282,8 +252,9 @@ impl SlamReplay<'_> {
         let path = self.log.path();
         let Some(info) = info else {
             bail!(
-                "{}: camera images but no {CAMERA_INFO_TOPIC}: the SLAM needs the intrinsics",
-                path.display()
+                "{}: camera images but no {}: the SLAM needs the intrinsics",
+                path.display(),
+                topics::CAMERA_INFO
             );
         };
         if stamps.is_empty() {

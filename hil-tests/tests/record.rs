@@ -45,6 +45,8 @@ fn python() -> Option<PathBuf> {
 struct PyLog {
     counts: BTreeMap<String, u64>,
     imu: Vec<[f64; 7]>,
+    /// Per CompressedImage topic: format and the kinds its headers declare, counted.
+    images: serde_json::Value,
 }
 
 fn read_with_python(py: &Path, file: &Path) -> PyLog {
@@ -80,7 +82,11 @@ fn read_with_python(py: &Path, file: &Path) -> PyLog {
             [a[0], a[1], a[2], a[3], a[4], a[5], a[6]]
         })
         .collect();
-    PyLog { counts, imu }
+    PyLog {
+        counts,
+        imu,
+        images: v["images"].clone(),
+    }
 }
 
 fn write_config(dir: &Path, extra: &str) -> PathBuf {
@@ -89,11 +95,22 @@ fn write_config(dir: &Path, extra: &str) -> PathBuf {
     p
 }
 
+/// The core log files (IMU, wheels, odometry, TF...), oldest first.
 fn log_files(dir: &Path) -> Vec<PathBuf> {
+    mcap_files(dir, false)
+}
+
+/// The camera files (`*.camera.mcap`), oldest first.
+fn camera_files(dir: &Path) -> Vec<PathBuf> {
+    mcap_files(dir, true)
+}
+
+fn mcap_files(dir: &Path, camera: bool) -> Vec<PathBuf> {
     let mut v: Vec<_> = std::fs::read_dir(dir)
         .unwrap()
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .filter(|p| viwo_record::log::is_camera_file(p) == camera)
         .collect();
     v.sort();
     v
@@ -116,11 +133,8 @@ fn a_recording_is_read_by_python_mcap_with_the_published_counts_and_values() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(60);
-    // camera frames at 1 in 10: every topic is in the log without gigabytes of images
-    let cfg = write_config(
-        dir.path(),
-        "[log]\ncamera_decimation = 10\nmin_free_mib = 16\n",
-    );
+    // camera frames at 3 Hz: every topic is in the log without gigabytes of images
+    let cfg = write_config(dir.path(), "[log]\ncamera_max_hz = 3\nmin_free_mib = 16\n");
     let ns = namespace("record");
     let d = Daemon::spawn(
         &[
@@ -158,6 +172,40 @@ fn a_recording_is_read_by_python_mcap_with_the_published_counts_and_values() {
     assert_eq!(files.len(), 1, "{files:?}");
     let log = read_with_python(&py, &files[0]);
     println!("python mcap + mcap-ros2-support decoded: {:?}", log.counts);
+    // The camera images are in their own file next to it, as image_transport's
+    // compressed (JPEG) and compressedDepth (PNG) write them.
+    let cams = camera_files(&logs);
+    assert_eq!(cams.len(), 1, "{cams:?}");
+    assert_eq!(
+        viwo_record::log::camera_twin(&files[0]).as_deref(),
+        Some(cams[0].as_path())
+    );
+    let cam = read_with_python(&py, &cams[0]);
+    println!(
+        "camera file: {:?}, image headers: {}",
+        cam.counts, cam.images
+    );
+    let color = cam.counts["/camera/color/image_raw/compressed"];
+    let depth = cam.counts["/camera/depth/image_raw/compressedDepth"];
+    // 3 Hz over the run (the first frames come after start-up)
+    assert!(color as f64 >= 2.0 * secs as f64, "{color} colour images");
+    assert_eq!(color, depth);
+    let c = &cam.images["/camera/color/image_raw/compressed"];
+    assert_eq!(c["format"], "rgb8; jpeg compressed bgr8");
+    assert_eq!(c["kinds"]["jpeg 640x480 3ch"].as_u64(), Some(color), "{c}");
+    let d = &cam.images["/camera/depth/image_raw/compressedDepth"];
+    assert_eq!(d["format"], "16UC1; compressedDepth png");
+    assert_eq!(
+        d["kinds"]["png 640x480 16bit color0 at 12"].as_u64(),
+        Some(depth),
+        "{d}"
+    );
+    let (ok, info) = viwo_out(&["log", "info", logs.to_str().unwrap()]);
+    println!("{info}");
+    assert!(
+        ok && info.contains("MB/h") && info.contains("keep: core"),
+        "{info}"
+    );
     let imu_pub = published[&(DeviceKind::Imu as u8)];
     let wheel_pub = published[&(DeviceKind::Wheel as u8)];
     println!(
@@ -176,8 +224,6 @@ fn a_recording_is_read_by_python_mcap_with_the_published_counts_and_values() {
         "/tf",
         "/tf_static",
         "/diagnostics",
-        "/camera/color/image_raw",
-        "/camera/depth/image_raw",
         "/camera/color/camera_info",
         "/viwo/visual_pose",
         "/viwo/sim_truth",
@@ -343,7 +389,7 @@ fn a_full_disk_stops_logging_but_not_fusion_and_the_file_stays_valid() {
     d.wait_exit(Duration::from_secs(10)).unwrap();
     let files = log_files(&mnt);
     assert!(!files.is_empty());
-    for f in &files {
+    for f in files.iter().chain(&camera_files(&mnt)) {
         let log = viwo_record::LogFile::open(f).unwrap();
         assert!(
             log.is_complete(),
@@ -351,8 +397,11 @@ fn a_full_disk_stops_logging_but_not_fusion_and_the_file_stays_valid() {
             f.display()
         );
         if let Some(py) = python() {
+            // python reads every file; the core ones hold the IMU
             let l = read_with_python(&py, f);
-            assert!(l.counts.get("/imu").copied().unwrap_or(0) > 0);
+            if !viwo_record::log::is_camera_file(f) {
+                assert!(l.counts.get("/imu").copied().unwrap_or(0) > 0);
+            }
         }
     }
 }
@@ -374,7 +423,7 @@ fn number_after(text: &str, key: &str) -> f64 {
 }
 
 /// A bad run replayed at the desk: a `viwod --sim` recording (s-path, camera frames at
-/// 1 in 2) through `viwo replay --pipeline` — the filter alone, deterministic, then the
+/// 15 Hz, compressed as on the robot) through `viwo replay --pipeline` — the filter alone, deterministic, then the
 /// SLAM ⇄ filter closed loop over the logged RGB-D frames, scored against the logged
 /// simulator truth — and `viwo replay` back onto the bus at 4× speed.
 #[test]
@@ -383,7 +432,7 @@ fn a_recording_replays_through_the_filter_and_the_slam_and_onto_the_bus() {
     let logs = dir.path().join("logs");
     let cfg = write_config(
         dir.path(),
-        "[log]\ncamera_decimation = 2\n[sim]\ntrajectory = \"s-path\"\n",
+        "[log]\ncamera_max_hz = 15\n[sim]\ntrajectory = \"s-path\"\n",
     );
     let ns = namespace("replay");
     let mut d = Daemon::spawn(

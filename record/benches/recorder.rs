@@ -10,6 +10,7 @@
 use viwo_bus::{ImuSample, Odometry, RgbdFrame, WheelSample};
 use viwo_core::time::{Clock, MonotonicClock};
 use viwo_record::cdr::CdrWriter;
+use viwo_record::compressed::{FrameView, ImageEncoder};
 use viwo_record::log::{Compression, LogConfig, LogWriter};
 use viwo_record::recorder::channels;
 use viwo_record::ros;
@@ -56,7 +57,12 @@ fn zeroed_frame() -> Box<RgbdFrame> {
 }
 
 /// Writes `secs` of data at nominal rates; returns (input bytes, file bytes, CPU ns).
-fn write(compression: Compression, secs: u64, frames: &[Box<RgbdFrame>]) -> (u64, u64, u64) {
+fn write(
+    compression: Compression,
+    jpeg_quality: Option<u8>,
+    secs: u64,
+    frames: &[Box<RgbdFrame>],
+) -> (u64, u64, u64, (u64, u64, u64)) {
     let dir = tempfile::tempdir().expect("tempdir");
     let cfg = LogConfig {
         compression,
@@ -66,6 +72,9 @@ fn write(compression: Compression, secs: u64, frames: &[Box<RgbdFrame>]) -> (u64
     };
     let mut log = LogWriter::new(cfg, dir.path(), 0).expect("log");
     let mut cdr = CdrWriter::new();
+    let mut enc = ImageEncoder::new();
+    // compressed colour and depth bytes, frames
+    let mut cam = (0u64, 0u64, 0u64);
     let put = |log: &mut LogWriter, ch, t: u64, cdr: &CdrWriter| {
         log.write(ch, t, t, cdr.bytes()).expect("write");
     };
@@ -119,14 +128,25 @@ fn write(compression: Compression, secs: u64, frames: &[Box<RgbdFrame>]) -> (u64
         // 30 fps ≈ every 6.67 IMU samples
         if (k * 30) / 200 != ((k + 1) * 30) / 200 {
             let f = &frames[(k as usize / 7) % frames.len()];
-            cdr.reset();
-            ros::encode_color(f, &mut cdr);
-            input += cdr.bytes().len() as u64;
-            put(&mut log, &channels::COLOR, t, &cdr);
-            cdr.reset();
-            ros::encode_depth(f, &mut cdr);
-            input += cdr.bytes().len() as u64;
-            put(&mut log, &channels::DEPTH, t, &cdr);
+            input += (f.rgb().len() + 2 * f.depth().len()) as u64;
+            if let Some(q) = jpeg_quality {
+                cdr.reset();
+                enc.color(&FrameView::of(f), q, &mut cdr).expect("jpeg");
+                cam.0 += cdr.bytes().len() as u64;
+                put(&mut log, &channels::COLOR_JPEG, t, &cdr);
+                cdr.reset();
+                enc.depth(&FrameView::of(f), &mut cdr).expect("png");
+                cam.1 += cdr.bytes().len() as u64;
+                cam.2 += 1;
+                put(&mut log, &channels::DEPTH_PNG, t, &cdr);
+            } else {
+                cdr.reset();
+                ros::encode_color(f, &mut cdr);
+                put(&mut log, &channels::COLOR, t, &cdr);
+                cdr.reset();
+                ros::encode_depth(f, &mut cdr);
+                put(&mut log, &channels::DEPTH, t, &cdr);
+            }
         }
         if k % 100 == 0 {
             log.tick(t).expect("tick");
@@ -139,7 +159,7 @@ fn write(compression: Compression, secs: u64, frames: &[Box<RgbdFrame>]) -> (u64
         .iter()
         .map(|p| std::fs::metadata(p).map(|m| m.len()).unwrap_or(0))
         .sum();
-    (input, file, cpu)
+    (input, file, cpu, cam)
 }
 
 fn main() {
@@ -150,13 +170,23 @@ fn main() {
     println!(
         "recorder at nominal rates ({secs} s of data: 200 Hz IMU + odometry, 100 Hz wheels, 30 fps RGB-D):"
     );
-    for c in [Compression::Zstd, Compression::Lz4, Compression::None] {
+    let modes = [
+        (Compression::Zstd, None),
+        (Compression::Lz4, None),
+        (Compression::None, None),
+        (Compression::Zstd, Some(90)),
+        (Compression::Zstd, Some(80)),
+    ];
+    for (c, q) in modes {
         let t0 = clock.now_ns();
-        let (input, file, cpu) = write(c, secs, &frames);
+        let (input, file, cpu, cam) = write(c, q, secs, &frames);
         let wall = (clock.now_ns() - t0) as f64 / 1e9;
         println!(
-            "  {:<5} input {:>7.1} MB → file {:>7.1} MB ({:.2}×), {:>6.1} MB/s written flat out, CPU {:.2} s per {secs} s of data = {:.1} % of one core",
-            format!("{c:?}").to_lowercase(),
+            "  {:<26} input {:>7.1} MB → file {:>7.1} MB ({:.2}×), {:>6.1} MB/s written flat out, CPU {:.2} s per {secs} s of data = {:.1} % of one core",
+            match q {
+                None => format!("{c:?}, raw camera").to_lowercase(),
+                Some(q) => format!("{c:?}, jpeg q{q} + png depth").to_lowercase(),
+            },
             input as f64 / 1e6,
             file as f64 / 1e6,
             input as f64 / file.max(1) as f64,
@@ -164,5 +194,12 @@ fn main() {
             cpu as f64 / 1e9,
             100.0 * cpu as f64 / 1e9 / secs as f64
         );
+        if cam.2 > 0 {
+            println!(
+                "    per frame: colour {:.1} KB, depth {:.1} KB",
+                cam.0 as f64 / cam.2 as f64 / 1e3,
+                cam.1 as f64 / cam.2 as f64 / 1e3
+            );
+        }
     }
 }

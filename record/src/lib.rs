@@ -3,11 +3,13 @@
 //!
 //! - [`cdr`]: the CDR encoding ROS 2 uses.
 //! - [`ros`]: message definitions and encoders (standard types + viwo's own samples).
+//! - [`compressed`]: camera images as `CompressedImage` (JPEG colour, PNG depth).
 //! - [`log`]: the writer: chunks, compression, rotation, size cap, free-space watch.
 //! - [`reader`]: summaries, message iteration, recovery of files cut short.
 //! - [`recorder`]: the recorder component that subscribes every topic.
 
 pub mod cdr;
+pub mod compressed;
 pub mod log;
 pub mod reader;
 pub mod recorder;

@@ -27,6 +27,48 @@ pub enum Compression {
     None,
 }
 
+/// How camera images are logged.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum CameraFormat {
+    /// JPEG colour, lossless PNG depth (`sensor_msgs/CompressedImage`).
+    #[default]
+    Compressed,
+    /// `sensor_msgs/Image`, as the camera delivered them (about 1.5 MB a frame).
+    Raw,
+}
+
+/// The class of a topic in the log: camera images go to their own files with their own
+/// share of the size cap.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum LogClass {
+    /// Everything but the camera images (IMU, wheels, commands, odometry, TF, health).
+    Core = 0,
+    /// Camera images (`*.camera.mcap`).
+    Camera = 1,
+}
+
+/// The suffix of the camera files next to their core file.
+pub const CAMERA_SUFFIX: &str = ".camera.mcap";
+
+/// The camera file that belongs to a core log file (`X.mcap` → `X.camera.mcap`);
+/// `None` for a camera file itself.
+pub fn camera_twin(path: &Path) -> Option<PathBuf> {
+    let name = path.file_name()?.to_str()?;
+    if name.ends_with(CAMERA_SUFFIX) {
+        return None;
+    }
+    let stem = name.strip_suffix(".mcap")?;
+    Some(path.with_file_name(format!("{stem}{CAMERA_SUFFIX}")))
+}
+
+/// Whether `path` is a camera file.
+pub fn is_camera_file(path: &Path) -> bool {
+    path.file_name()
+        .and_then(|n| n.to_str())
+        .is_some_and(|n| n.ends_with(CAMERA_SUFFIX))
+}
+
 /// The `[log]` section of the daemon configuration.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -46,6 +88,23 @@ pub struct LogConfig {
     pub min_free_mib: f64,
     /// Record every N-th camera frame (1 = all, 0 = none).
     pub camera_decimation: u32,
+    /// Record camera frames at most this often, Hz (0 = every frame the decimation
+    /// leaves). Lossless depth costs about 0.4 MB a frame.
+    pub camera_max_hz: f64,
+    /// Record the fused odometry (`/odom_combined`) and each time-stamped transform at
+    /// most this often, Hz (0 = every sample). `viwo replay --pipeline` recomputes the
+    /// filter at full rate from the IMU and wheels, which are always logged in full.
+    pub odom_max_hz: f64,
+    /// `"compressed"` (JPEG colour and PNG depth as `sensor_msgs/CompressedImage`, what
+    /// image_transport's `compressed`/`compressedDepth` write) or `"raw"`
+    /// (`sensor_msgs/Image`).
+    pub camera_format: CameraFormat,
+    /// JPEG quality of the colour images, 1–100.
+    pub jpeg_quality: u8,
+    /// The camera's share of `max_total_mib`, MiB: the camera files (`*.camera.mcap`)
+    /// are kept under it, and over the total cap old camera files go first, so
+    /// deleting camera data never deletes IMU, wheel, odometry or TF history.
+    pub camera_max_total_mib: f64,
     /// Chunk compression.
     pub compression: Compression,
     /// Close the open chunk at least this often, ms: the most data a crash can lose.
@@ -65,6 +124,11 @@ impl Default for LogConfig {
             max_total_mib: 20_480.0,
             min_free_mib: 256.0,
             camera_decimation: 1,
+            camera_max_hz: 15.0,
+            odom_max_hz: 50.0,
+            camera_format: CameraFormat::Compressed,
+            jpeg_quality: 90,
+            camera_max_total_mib: 10_240.0,
             compression: Compression::Zstd,
             chunk_flush_ms: 500,
             chunk_size_kib: 8192,
@@ -92,6 +156,40 @@ impl LogConfig {
         }
         if !(self.min_free_mib >= 0.0 && self.min_free_mib.is_finite()) {
             out.push((format!("{prefix}.min_free_mib"), "must be ≥ 0".into()));
+        }
+        if !(self.camera_max_hz >= 0.0 && self.camera_max_hz.is_finite()) {
+            out.push((
+                format!("{prefix}.camera_max_hz"),
+                format!("must be ≥ 0 (0 = every frame), got {}", self.camera_max_hz),
+            ));
+        }
+        if !(self.odom_max_hz >= 0.0 && self.odom_max_hz.is_finite()) {
+            out.push((
+                format!("{prefix}.odom_max_hz"),
+                format!("must be ≥ 0 (0 = every sample), got {}", self.odom_max_hz),
+            ));
+        }
+        if !(1..=100).contains(&self.jpeg_quality) {
+            out.push((
+                format!("{prefix}.jpeg_quality"),
+                format!("must be 1..=100, got {}", self.jpeg_quality),
+            ));
+        }
+        let cam = self.camera_max_total_mib;
+        if !(cam >= 0.0 && cam.is_finite()) {
+            out.push((
+                format!("{prefix}.camera_max_total_mib"),
+                "must be ≥ 0".into(),
+            ));
+        } else if self.max_total_mib > 0.0 && cam >= self.max_total_mib {
+            out.push((
+                format!("{prefix}.camera_max_total_mib"),
+                format!(
+                    "{cam} MiB leaves nothing of max_total_mib = {} MiB for the IMU, wheel, \
+                     odometry and TF history; make it smaller",
+                    self.max_total_mib
+                ),
+            ));
         }
         if self.chunk_flush_ms == 0 || self.chunk_flush_ms > 1000 {
             out.push((
@@ -174,7 +272,6 @@ struct OpenFile {
     chunk_bytes: u64,
     channels: BTreeMap<&'static str, u16>,
     schemas: BTreeMap<&'static str, u16>,
-    opened_ns: u64,
     bytes: u64,
     sequence: u32,
 }
@@ -194,20 +291,62 @@ pub struct LogStats {
     pub deleted: u64,
 }
 
-/// One channel of the log: its MCAP topic and ROS 2 schema.
+/// One channel of the log: its MCAP topic, ROS 2 schema and class.
 #[derive(Debug, Clone)]
 pub struct ChannelSpec {
     /// MCAP topic (`/imu`).
     pub topic: &'static str,
     /// Schema (`sensor_msgs/msg/Imu`).
     pub schema: fn() -> Schema,
+    /// Which files it goes to.
+    pub class: LogClass,
+}
+
+/// Lets samples through at most `hz` by their stamps (0 = all), with a tenth of a
+/// period of slack for stamp jitter, so 30 fps at 10 Hz keeps exactly every third frame.
+#[derive(Debug, Clone, Copy)]
+pub struct RateGate {
+    period: u64,
+    next: u64,
+}
+
+impl RateGate {
+    /// A gate at `hz` (0 or not finite: everything passes).
+    pub fn new(hz: f64) -> Self {
+        RateGate {
+            period: if hz > 0.0 && hz.is_finite() {
+                (1e9 / hz) as u64
+            } else {
+                0
+            },
+            next: 0,
+        }
+    }
+
+    /// Whether the sample stamped `t_ns` goes through (and is counted as sent).
+    pub fn pass(&mut self, t_ns: u64) -> bool {
+        if self.period == 0 {
+            return true;
+        }
+        let early = self.period / 10;
+        if t_ns + early < self.next {
+            return false;
+        }
+        self.next = (self.next + self.period).max(t_ns + self.period - early);
+        true
+    }
 }
 
 /// Writes the field log.
 pub struct LogWriter {
     cfg: LogConfig,
     dir: PathBuf,
-    file: Option<OpenFile>,
+    /// The open file of each class (index: `LogClass as usize`), all of one sequence
+    /// number: they rotate together, so each core file has at most one camera twin
+    /// covering the same time.
+    files: [Option<OpenFile>; 2],
+    /// When the open sequence started, ns.
+    seq_opened_ns: Option<u64>,
     last_flush_ns: u64,
     disk_full: Option<LogError>,
     next_space_check_ns: u64,
@@ -240,7 +379,8 @@ impl LogWriter {
         Ok(LogWriter {
             cfg,
             dir: dir.to_path_buf(),
-            file: None,
+            files: [None, None],
+            seq_opened_ns: None,
             last_flush_ns: 0,
             disk_full: None,
             next_space_check_ns: 0,
@@ -258,9 +398,15 @@ impl LogWriter {
         self.stats
     }
 
-    /// The file being written.
+    /// The core file being written.
     pub fn current_file(&self) -> Option<&Path> {
-        self.file.as_ref().map(|f| f.path.as_path())
+        self.files[LogClass::Core as usize]
+            .as_ref()
+            .map(|f| f.path.as_path())
+    }
+
+    fn is_open(&self, path: &Path) -> bool {
+        self.files.iter().flatten().any(|f| f.path == path)
     }
 
     /// Files finished so far (oldest first).
@@ -278,17 +424,24 @@ impl LogWriter {
         &self.cfg
     }
 
-    fn file_name(&self) -> PathBuf {
+    fn file_name(&self, class: LogClass) -> PathBuf {
         let (y, mo, d, h, mi, s) = civil_utc(self.start_wall_s);
+        let suffix = match class {
+            LogClass::Core => ".mcap",
+            LogClass::Camera => CAMERA_SUFFIX,
+        };
         self.dir.join(format!(
-            "viwo-{y:04}{mo:02}{d:02}-{h:02}{mi:02}{s:02}-{:03}.mcap",
+            "viwo-{y:04}{mo:02}{d:02}-{h:02}{mi:02}{s:02}-{:03}{suffix}",
             self.file_seq
         ))
     }
 
-    fn open(&mut self, now_ns: u64) -> Result<(), LogError> {
-        self.file_seq += 1;
-        let path = self.file_name();
+    fn open(&mut self, class: LogClass, now_ns: u64) -> Result<(), LogError> {
+        if self.seq_opened_ns.is_none() {
+            self.file_seq += 1;
+            self.seq_opened_ns = Some(now_ns);
+        }
+        let path = self.file_name(class);
         let err = |reason: String| LogError::Write {
             file: path.clone(),
             reason,
@@ -308,24 +461,33 @@ impl LogWriter {
             .create(BufWriter::with_capacity(1 << 20, f))
             .map_err(|e| err(e.to_string()))?;
         tracing::info!(file = %path.display(), "logging to a new file");
-        self.file = Some(OpenFile {
+        self.files[class as usize] = Some(OpenFile {
             path,
             writer,
             sync,
             channels: BTreeMap::new(),
             schemas: BTreeMap::new(),
-            opened_ns: now_ns,
             bytes: 0,
             sequence: 0,
             chunk_bytes: 0,
         });
-        self.last_flush_ns = now_ns;
         Ok(())
     }
 
-    /// Finishes the open file (summary and footer: a complete MCAP).
+    /// Finishes the open files (summary and footer: complete MCAPs).
     pub fn finish(&mut self) -> Result<(), LogError> {
-        if let Some(mut f) = self.file.take() {
+        self.seq_opened_ns = None;
+        let mut first_err = None;
+        for class in [LogClass::Core, LogClass::Camera] {
+            if let Err(e) = self.finish_class(class) {
+                first_err.get_or_insert(e);
+            }
+        }
+        first_err.map_or(Ok(()), Err)
+    }
+
+    fn finish_class(&mut self, class: LogClass) -> Result<(), LogError> {
+        if let Some(mut f) = self.files[class as usize].take() {
             let err = |reason: String| LogError::Write {
                 file: f.path.clone(),
                 reason,
@@ -344,9 +506,13 @@ impl LogWriter {
 
     /// Bytes that must still fit on disk besides the configured minimum: the chunk being
     /// built, the write buffer and the summary with its indexes.
+    /// The same whether files are open or not (a reserve that fell when the files are
+    /// finished would resume logging at once and stop again: hundreds of tiny files).
     fn reserve_bytes(&self, incoming: usize) -> u64 {
-        let chunk = self.file.as_ref().map_or(0, |f| f.chunk_bytes);
-        chunk + incoming as u64 + (1 << 20) + (256 << 10)
+        let chunks: u64 = self.files.iter().flatten().map(|f| f.chunk_bytes).sum();
+        // per class: the write buffer and the summary with its indexes
+        let per_file = (1 << 20) + (256 << 10);
+        chunks + incoming as u64 + self.files.len() as u64 * per_file
     }
 
     fn check_space(&mut self, now_ns: u64, incoming: usize) -> bool {
@@ -385,10 +551,15 @@ impl LogWriter {
     }
 
     fn rotate_if_due(&mut self, now_ns: u64) -> Result<(), LogError> {
-        let due = self.file.as_ref().is_some_and(|f| {
-            f.bytes as f64 >= self.cfg.split_size_mib * MIB
-                || now_ns.saturating_sub(f.opened_ns) as f64 >= self.cfg.split_duration_s * 1e9
-        });
+        let big = self
+            .files
+            .iter()
+            .flatten()
+            .any(|f| f.bytes as f64 >= self.cfg.split_size_mib * MIB);
+        let old = self
+            .seq_opened_ns
+            .is_some_and(|t| now_ns.saturating_sub(t) as f64 >= self.cfg.split_duration_s * 1e9);
+        let due = big || old;
         if due {
             self.finish()?;
             self.enforce_cap()?;
@@ -396,7 +567,9 @@ impl LogWriter {
         Ok(())
     }
 
-    /// Deletes the oldest finished files while the total exceeds the cap.
+    /// Deletes the oldest finished files while the caps are exceeded: camera files over
+    /// `camera_max_total_mib`; then, over `max_total_mib`, camera files first and core
+    /// files only when no finished camera file is left.
     fn enforce_cap(&mut self) -> Result<(), LogError> {
         if self.cfg.max_total_mib <= 0.0 {
             return Ok(());
@@ -410,23 +583,42 @@ impl LogWriter {
             .filter(|e| e.path().extension().is_some_and(|x| x == "mcap"))
             .filter_map(|e| Some((e.path(), e.metadata().ok()?.len())))
             .collect();
+        // by name: the names start with the time, so this is oldest first
         files.sort();
-        let mut total: u64 = files.iter().map(|f| f.1).sum();
+        let (camera, core): (Vec<_>, Vec<_>) =
+            files.into_iter().partition(|(p, _)| is_camera_file(p));
+        let mut camera_total: u64 = camera.iter().map(|f| f.1).sum();
+        let mut total: u64 = camera_total + core.iter().map(|f| f.1).sum::<u64>();
         let cap = (self.cfg.max_total_mib * MIB) as u64;
-        for (path, len) in files {
-            if total <= cap {
+        let camera_cap = (self.cfg.camera_max_total_mib * MIB) as u64;
+        let mut camera = camera.into_iter();
+        let mut core = core.into_iter();
+        loop {
+            let (path, len, why) = if camera_total > camera_cap || total > cap {
+                match camera.find(|(p, _)| !self.is_open(p)) {
+                    Some((p, l)) => (p, l, "camera size cap"),
+                    None if total > cap => match core.find(|(p, _)| !self.is_open(p)) {
+                        Some((p, l)) => (p, l, "total size cap, no camera file left"),
+                        None => break,
+                    },
+                    None => break,
+                }
+            } else {
                 break;
-            }
-            if self.current_file() == Some(path.as_path()) {
-                continue;
-            }
+            };
             match std::fs::remove_file(&path) {
                 Ok(()) => {
-                    tracing::info!(file = %path.display(), "deleted the oldest log file (total size cap)");
+                    tracing::info!(file = %path.display(), cap = why, "deleted the oldest log file");
                     total = total.saturating_sub(len);
+                    if is_camera_file(&path) {
+                        camera_total = camera_total.saturating_sub(len);
+                    }
                     self.stats.deleted += 1;
                 }
-                Err(e) => tracing::warn!(file = %path.display(), error = %e, "cannot delete"),
+                Err(e) => {
+                    tracing::warn!(file = %path.display(), error = %e, "cannot delete");
+                    // it still counts; the next candidate is tried
+                }
             }
         }
         Ok(())
@@ -446,10 +638,11 @@ impl LogWriter {
             return Ok(false);
         }
         self.rotate_if_due(log_time_ns)?;
-        if self.file.is_none() {
-            self.open(log_time_ns)?;
+        let class = channel.class as usize;
+        if self.files[class].is_none() {
+            self.open(channel.class, log_time_ns)?;
         }
-        let Some(f) = self.file.as_mut() else {
+        let Some(f) = self.files[class].as_mut() else {
             return Ok(false);
         };
         let path = f.path.clone();
@@ -487,8 +680,12 @@ impl LogWriter {
             publish_time: publish_time_ns,
         };
         if let Err(e) = f.writer.write_to_known_channel(&header, data) {
-            // e.g. ENOSPC: the file keeps what reached the disk; recover it later.
-            self.file = None;
+            // e.g. ENOSPC: the file keeps what reached the disk; recover it later. The
+            // next write starts a new sequence (never reopening this file's name).
+            self.files[class] = None;
+            if let Err(e2) = self.finish() {
+                tracing::warn!(error = %e2, "finishing the other log file after a write error");
+            }
             return Err(err(e.to_string()));
         }
         f.sequence = f.sequence.wrapping_add(1);
@@ -513,7 +710,9 @@ impl LogWriter {
         }
         self.last_flush_ns = now_ns;
         let fsync = self.cfg.fsync;
-        if let Some(f) = self.file.as_mut() {
+        let mut first_err = None;
+        for slot in &mut self.files {
+            let Some(f) = slot.as_mut() else { continue };
             f.chunk_bytes = 0;
             let path = f.path.clone();
             let r = f.writer.flush().map_err(|e| e.to_string()).and_then(|()| {
@@ -524,9 +723,16 @@ impl LogWriter {
                 }
             });
             if let Err(reason) = r {
-                self.file = None;
-                return Err(LogError::Write { file: path, reason });
+                *slot = None;
+                first_err.get_or_insert(LogError::Write { file: path, reason });
             }
+        }
+        if let Some(e) = first_err {
+            // the next write starts a new sequence of files
+            if let Err(e2) = self.finish() {
+                tracing::warn!(error = %e2, "finishing the other log file after a write error");
+            }
+            return Err(e);
         }
         Ok(())
     }
@@ -568,6 +774,143 @@ mod tests {
     }
 
     #[test]
+    fn rate_gate_keeps_every_third_frame_of_30_fps_at_10_hz() {
+        let mut g = RateGate::new(10.0);
+        // 30 fps stamps with ±1 ms jitter
+        let kept: Vec<u64> = (0..30u64)
+            .filter(|k| g.pass(k * 33_333_333 + (k % 3) * 1_000_000 - (k % 2) * 500_000))
+            .collect();
+        assert_eq!(kept, (0..30).step_by(3).collect::<Vec<_>>());
+        let mut all = RateGate::new(0.0);
+        assert!((0..5).all(|k| all.pass(k)));
+        // after a gap the next sample passes at once
+        let mut g = RateGate::new(50.0);
+        assert!(g.pass(1_000_000_000) && !g.pass(1_010_000_000) && g.pass(5_000_000_000));
+    }
+
+    fn noise(n: usize, seed: &mut u64) -> Vec<u8> {
+        (0..n)
+            .map(|_| {
+                *seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+                (*seed >> 33) as u8
+            })
+            .collect()
+    }
+
+    type Files = Vec<(PathBuf, u64)>;
+
+    /// (camera files, core files) with their sizes, by name.
+    fn mcaps(dir: &Path) -> (Files, Files) {
+        let mut v: Vec<(PathBuf, u64)> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .map(|p| {
+                let len = std::fs::metadata(&p).unwrap().len();
+                (p, len)
+            })
+            .collect();
+        v.sort();
+        v.into_iter().partition(|(p, _)| is_camera_file(p))
+    }
+
+    const CORE: ChannelSpec = ChannelSpec {
+        topic: "/imu",
+        schema: crate::ros::imu_schema,
+        class: LogClass::Core,
+    };
+    const CAMERA: ChannelSpec = ChannelSpec {
+        topic: "/camera/color/image_raw/compressed",
+        schema: crate::compressed::compressed_image_schema,
+        class: LogClass::Camera,
+    };
+
+    #[test]
+    fn old_camera_files_go_first_and_core_history_stays() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = LogConfig {
+            split_size_mib: 0.05,
+            max_total_mib: 1.0,
+            camera_max_total_mib: 0.5,
+            min_free_mib: 0.0,
+            fsync: false,
+            ..Default::default()
+        };
+        let mut log = LogWriter::new(cfg, dir.path(), 0).unwrap();
+        let mut seed = 1;
+        for k in 0..300u64 {
+            let t = k * 10_000_000;
+            assert!(log.write(&CORE, t, t, &noise(300, &mut seed)).unwrap());
+            if k % 2 == 0 {
+                assert!(log.write(&CAMERA, t, t, &noise(8000, &mut seed)).unwrap());
+            }
+            log.tick(t).unwrap();
+        }
+        log.finish().unwrap();
+        let (camera, core) = mcaps(dir.path());
+        let camera_total: u64 = camera.iter().map(|f| f.1).sum();
+        let core_total: u64 = core.iter().map(|f| f.1).sum();
+        // every core file of the run is there, numbered 1..=n without a gap
+        let n = log.file_seq as usize;
+        assert!(n > 20, "{n} rotations");
+        assert_eq!(core.len(), n, "{core:?}");
+        assert!(log.stats().deleted > 0);
+        // the camera kept its share (one file of slack: the cap is applied at rotation)
+        assert!(
+            camera_total as f64 <= 0.5 * MIB + 0.06 * MIB,
+            "camera {camera_total} B"
+        );
+        assert!(core_total + camera_total <= (1.06 * MIB) as u64);
+        // the newest camera files are the ones kept, each next to its core file
+        let newest = camera.last().unwrap().0.clone();
+        assert!(
+            newest
+                .to_str()
+                .unwrap()
+                .contains(&format!("-{n:03}.camera"))
+        );
+        for (c, _) in &camera {
+            let core_name = c.to_str().unwrap().replace(CAMERA_SUFFIX, ".mcap");
+            assert!(Path::new(&core_name).exists(), "{core_name}");
+            assert_eq!(
+                camera_twin(Path::new(&core_name)).as_deref(),
+                Some(c.as_path())
+            );
+        }
+        assert_eq!(camera_twin(&camera[0].0), None);
+    }
+
+    #[test]
+    fn without_camera_files_the_oldest_core_files_go() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = LogConfig {
+            split_size_mib: 0.02,
+            max_total_mib: 0.2,
+            camera_max_total_mib: 0.1,
+            min_free_mib: 0.0,
+            fsync: false,
+            ..Default::default()
+        };
+        let mut log = LogWriter::new(cfg, dir.path(), 0).unwrap();
+        let mut seed = 7;
+        for k in 0..400u64 {
+            let t = k * 10_000_000;
+            log.write(&CORE, t, t, &noise(1000, &mut seed)).unwrap();
+        }
+        log.finish().unwrap();
+        let (camera, core) = mcaps(dir.path());
+        assert!(camera.is_empty());
+        let total: u64 = core.iter().map(|f| f.1).sum();
+        assert!(total as f64 <= 0.23 * MIB, "{total} B");
+        // the newest survive
+        let last = core.last().unwrap().0.to_str().unwrap().to_string();
+        assert!(
+            last.ends_with(&format!("-{:03}.mcap", log.file_seq)),
+            "{last}"
+        );
+        assert!(core.len() < log.file_seq as usize);
+    }
+
+    #[test]
     fn config_limits_are_checked() {
         let c = LogConfig {
             chunk_flush_ms: 5000,
@@ -576,5 +919,22 @@ mod tests {
         };
         let keys: Vec<_> = c.validate("log").into_iter().map(|p| p.0).collect();
         assert_eq!(keys, vec!["log.split_size_mib", "log.chunk_flush_ms"]);
+        let c = LogConfig {
+            camera_max_hz: f64::NAN,
+            odom_max_hz: -1.0,
+            jpeg_quality: 0,
+            camera_max_total_mib: 30_000.0,
+            ..Default::default()
+        };
+        let keys: Vec<_> = c.validate("log").into_iter().map(|p| p.0).collect();
+        assert_eq!(
+            keys,
+            vec![
+                "log.camera_max_hz",
+                "log.odom_max_hz",
+                "log.jpeg_quality",
+                "log.camera_max_total_mib"
+            ]
+        );
     }
 }

@@ -28,15 +28,22 @@ pub enum ReadError {
     },
 }
 
-/// A log file loaded into memory.
+/// A log file loaded into memory, with its camera file (`X.camera.mcap`, the same
+/// time span) when it has one: reading it gives the messages of both, merged in log
+/// time order.
 pub struct LogFile {
     path: PathBuf,
     data: Vec<u8>,
+    /// The camera twin: path and contents.
+    camera: Option<(PathBuf, Vec<u8>)>,
 }
 
 impl std::fmt::Debug for LogFile {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("LogFile").field("path", &self.path).finish()
+        f.debug_struct("LogFile")
+            .field("path", &self.path)
+            .field("camera", &self.camera.as_ref().map(|c| &c.0))
+            .finish()
     }
 }
 
@@ -95,22 +102,49 @@ pub struct LoggedMessage<'a> {
     pub data: &'a [u8],
 }
 
+fn read_all(path: &Path) -> Result<Vec<u8>, ReadError> {
+    std::fs::read(path).map_err(|source| ReadError::Io {
+        file: path.to_path_buf(),
+        source,
+    })
+}
+
 impl LogFile {
-    /// Reads `path`.
+    /// Reads `path` and, when it is a core file with a camera twin next to it, the twin.
     pub fn open(path: &Path) -> Result<Self, ReadError> {
-        let data = std::fs::read(path).map_err(|source| ReadError::Io {
-            file: path.to_path_buf(),
-            source,
-        })?;
+        let mut log = LogFile::open_alone(path)?;
+        if let Some(twin) = crate::log::camera_twin(path).filter(|p| p.exists()) {
+            let data = read_all(&twin)?;
+            log.camera = Some((twin, data));
+        }
+        Ok(log)
+    }
+
+    /// Reads `path` only (not its camera twin).
+    pub fn open_alone(path: &Path) -> Result<Self, ReadError> {
         Ok(LogFile {
             path: path.to_path_buf(),
-            data,
+            data: read_all(path)?,
+            camera: None,
         })
     }
 
     /// The path.
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// The camera twin read with it, if any.
+    pub fn camera_path(&self) -> Option<&Path> {
+        self.camera.as_ref().map(|c| c.0.as_path())
+    }
+
+    fn parts(&self) -> impl Iterator<Item = (&Path, &[u8])> {
+        std::iter::once((self.path.as_path(), self.data.as_slice())).chain(
+            self.camera
+                .as_ref()
+                .map(|(p, d)| (p.as_path(), d.as_slice())),
+        )
     }
 
     fn format_err(&self, e: impl std::fmt::Display) -> ReadError {
@@ -120,23 +154,35 @@ impl LogFile {
         }
     }
 
-    /// Whether the file has its summary and footer.
+    /// Whether the file (and its camera twin) has its summary and footer.
     pub fn is_complete(&self) -> bool {
-        matches!(mcap::Summary::read(&self.data), Ok(Some(_)))
+        self.parts()
+            .all(|(_, d)| matches!(mcap::Summary::read(d), Ok(Some(_))))
     }
 
-    /// The messages in file order, read lazily (one chunk decompressed at a time), up to
-    /// the last intact record of a file that was cut short ([`Messages::clean_end`]).
+    /// The messages in log time order (each file's in file order, the file and its
+    /// camera twin merged), read lazily (one chunk decompressed at a time), up to the
+    /// last intact record of a file that was cut short ([`Messages::clean_end`]).
     pub fn messages(&self) -> Result<Messages<'_>, ReadError> {
-        let stream = mcap::MessageStream::new_with_options(
-            &self.data,
-            enumset::enum_set!(Options::IgnoreEndMagic),
-        )
-        .map_err(|e| self.format_err(e))?;
+        let mut streams = Vec::new();
+        for (path, data) in self.parts() {
+            let stream = mcap::MessageStream::new_with_options(
+                data,
+                enumset::enum_set!(Options::IgnoreEndMagic),
+            )
+            .map_err(|e| ReadError::Format {
+                file: path.to_path_buf(),
+                reason: e.to_string(),
+            })?;
+            streams.push(Stream {
+                stream,
+                head: None,
+                done: false,
+            });
+        }
         Ok(Messages {
-            stream,
+            streams,
             clean_end: true,
-            done: false,
         })
     }
 
@@ -160,7 +206,7 @@ impl LogFile {
     pub fn info(&self) -> Result<LogInfo, ReadError> {
         let mut info = LogInfo {
             complete: self.is_complete(),
-            size: self.data.len() as u64,
+            size: self.parts().map(|(_, d)| d.len() as u64).sum(),
             ..Default::default()
         };
         self.for_each(|m| {
@@ -181,18 +227,42 @@ impl LogFile {
     }
 }
 
-/// The messages of a [`LogFile`] in file order ([`LogFile::messages`]).
-pub struct Messages<'a> {
+struct Stream<'a> {
     stream: mcap::MessageStream<'a>,
-    clean_end: bool,
+    head: Option<mcap::Message<'a>>,
     done: bool,
+}
+
+impl<'a> Stream<'a> {
+    /// Fills `head`; false once the stream is done. Sets `*clean = false` at a damaged
+    /// record.
+    fn fill(&mut self, clean: &mut bool) -> bool {
+        if self.head.is_none() && !self.done {
+            match self.stream.next() {
+                Some(Ok(m)) => self.head = Some(m),
+                // A truncated file ends in a damaged record: everything before it counts.
+                Some(Err(_)) => {
+                    *clean = false;
+                    self.done = true;
+                }
+                None => self.done = true,
+            }
+        }
+        self.head.is_some()
+    }
+}
+
+/// The messages of a [`LogFile`] in log time order ([`LogFile::messages`]).
+pub struct Messages<'a> {
+    streams: Vec<Stream<'a>>,
+    clean_end: bool,
 }
 
 impl std::fmt::Debug for Messages<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Messages")
             .field("clean_end", &self.clean_end)
-            .field("done", &self.done)
+            .field("files", &self.streams.len())
             .finish_non_exhaustive()
     }
 }
@@ -209,22 +279,17 @@ impl<'a> Iterator for Messages<'a> {
     type Item = StreamedMessage<'a>;
 
     fn next(&mut self) -> Option<StreamedMessage<'a>> {
-        if self.done {
-            return None;
-        }
-        match self.stream.next() {
-            Some(Ok(m)) => Some(StreamedMessage(m)),
-            // A truncated file ends in a damaged record: everything before it counts.
-            Some(Err(_)) => {
-                self.clean_end = false;
-                self.done = true;
-                None
-            }
-            None => {
-                self.done = true;
-                None
+        let mut best: Option<(usize, u64)> = None;
+        for (i, s) in self.streams.iter_mut().enumerate() {
+            if s.fill(&mut self.clean_end)
+                && let Some(m) = &s.head
+                && best.is_none_or(|(_, t)| m.log_time < t)
+            {
+                best = Some((i, m.log_time));
             }
         }
+        let (i, _) = best?;
+        self.streams[i].head.take().map(StreamedMessage)
     }
 }
 
@@ -278,7 +343,7 @@ pub struct RecoverReport {
 /// every message up to the last intact record, replacing it in place (through a
 /// temporary file and a rename, so the original survives a failure).
 pub fn recover(path: &Path) -> Result<RecoverReport, ReadError> {
-    let log = LogFile::open(path)?;
+    let log = LogFile::open_alone(path)?;
     let was_complete = log.is_complete();
     let tmp = path.with_extension("mcap.recovering");
     let io = |source| ReadError::Io {

@@ -15,7 +15,8 @@ use viwo_core::component::{Component, Progress};
 use viwo_core::time::Clock;
 
 use crate::cdr::CdrWriter;
-use crate::log::{ChannelSpec, LogConfig, LogError, LogWriter};
+use crate::compressed::{ImageEncoder, OwnedFrame};
+use crate::log::{CameraFormat, ChannelSpec, LogClass, LogConfig, LogError, LogWriter, RateGate};
 use crate::ros;
 
 /// The log's channels.
@@ -25,67 +26,123 @@ pub mod channels {
     pub const IMU: ChannelSpec = ChannelSpec {
         topic: "/imu",
         schema: ros::imu_schema,
+        class: LogClass::Core,
     };
     /// Every field of the IMU sample (for bit-exact replay).
     pub const VIWO_IMU: ChannelSpec = ChannelSpec {
         topic: "/viwo/imu",
         schema: ros::viwo_imu_schema,
+        class: LogClass::Core,
     };
     /// Wheel ticks as `sensor_msgs/JointState`.
     pub const WHEEL: ChannelSpec = ChannelSpec {
         topic: "/wheel/joint_states",
         schema: ros::joint_state_schema,
+        class: LogClass::Core,
     };
     /// Every field of the wheel sample.
     pub const VIWO_WHEEL: ChannelSpec = ChannelSpec {
         topic: "/viwo/wheel",
         schema: ros::viwo_wheel_schema,
+        class: LogClass::Core,
     };
     /// Device health as diagnostics.
     pub const DIAGNOSTICS: ChannelSpec = ChannelSpec {
         topic: "/diagnostics",
         schema: ros::diagnostics_schema,
+        class: LogClass::Core,
     };
     /// Time-stamped transforms.
     pub const TF: ChannelSpec = ChannelSpec {
         topic: "/tf",
         schema: ros::tf_schema,
+        class: LogClass::Core,
     };
     /// Static transforms.
     pub const TF_STATIC: ChannelSpec = ChannelSpec {
         topic: "/tf_static",
         schema: ros::tf_schema,
+        class: LogClass::Core,
     };
     /// Color images.
     pub const COLOR: ChannelSpec = ChannelSpec {
-        topic: "/camera/color/image_raw",
+        topic: crate::compressed::topics::COLOR_RAW,
         schema: ros::image_schema,
+        class: LogClass::Camera,
     };
     /// Depth images (aligned to color).
     pub const DEPTH: ChannelSpec = ChannelSpec {
-        topic: "/camera/depth/image_raw",
+        topic: crate::compressed::topics::DEPTH_RAW,
         schema: ros::image_schema,
+        class: LogClass::Camera,
+    };
+    /// Color images, JPEG (image_transport `compressed`).
+    pub const COLOR_JPEG: ChannelSpec = ChannelSpec {
+        topic: crate::compressed::topics::COLOR_JPEG,
+        schema: crate::compressed::compressed_image_schema,
+        class: LogClass::Camera,
+    };
+    /// Depth images, lossless PNG (image_transport `compressedDepth`).
+    pub const DEPTH_PNG: ChannelSpec = ChannelSpec {
+        topic: crate::compressed::topics::DEPTH_PNG,
+        schema: crate::compressed::compressed_image_schema,
+        class: LogClass::Camera,
     };
     /// Intrinsics.
     pub const CAMERA_INFO: ChannelSpec = ChannelSpec {
-        topic: "/camera/color/camera_info",
+        topic: crate::compressed::topics::CAMERA_INFO,
         schema: ros::camera_info_schema,
+        class: LogClass::Core,
     };
     /// The fused odometry.
     pub const ODOM: ChannelSpec = ChannelSpec {
         topic: "/odom_combined",
         schema: ros::odometry_schema,
+        class: LogClass::Core,
     };
     /// The SLAM's camera pose in the map, as given to the filter.
     pub const VISUAL_POSE: ChannelSpec = ChannelSpec {
         topic: "/viwo/visual_pose",
         schema: ros::pose_cov_stamped_schema,
+        class: LogClass::Core,
+    };
+    /// Wheel speed commands as sent on the bus (`viwo cmd wheels`, a teleop, Nav2).
+    pub const WHEEL_CMD: ChannelSpec = ChannelSpec {
+        topic: "/viwo/wheel_cmd",
+        schema: ros::viwo_wheel_command_schema,
+        class: LogClass::Core,
     };
     /// Simulator ground truth.
     pub const SIM_TRUTH: ChannelSpec = ChannelSpec {
         topic: "/viwo/sim_truth",
         schema: ros::viwo_truth_schema,
+        class: LogClass::Core,
     };
+}
+
+/// Every channel the recorder writes.
+pub const ALL_CHANNELS: [&ChannelSpec; 16] = [
+    &channels::IMU,
+    &channels::VIWO_IMU,
+    &channels::WHEEL,
+    &channels::VIWO_WHEEL,
+    &channels::DIAGNOSTICS,
+    &channels::TF,
+    &channels::TF_STATIC,
+    &channels::COLOR,
+    &channels::DEPTH,
+    &channels::COLOR_JPEG,
+    &channels::DEPTH_PNG,
+    &channels::CAMERA_INFO,
+    &channels::ODOM,
+    &channels::VISUAL_POSE,
+    &channels::WHEEL_CMD,
+    &channels::SIM_TRUTH,
+];
+
+/// The recorder's channel of an MCAP topic.
+pub fn channel_of(topic: &str) -> Option<&'static ChannelSpec> {
+    ALL_CHANNELS.iter().copied().find(|c| c.topic == topic)
 }
 
 struct Subs {
@@ -99,6 +156,78 @@ struct Subs {
     truth: Subscriber<SimTruth>,
     odom: Subscriber<viwo_bus::Odometry>,
     visual: Subscriber<viwo_bus::VisualPoseMsg>,
+    wheel_cmd: Subscriber<viwo_bus::WheelCommandMsg>,
+}
+
+/// One frame compressed: the two `CompressedImage` messages.
+struct Encoded {
+    t_ns: u64,
+    color: CdrWriter,
+    depth: CdrWriter,
+}
+
+/// Compresses camera frames on a thread of its own, so the recorder goes on draining
+/// the IMU, wheels and odometry while a frame is encoded (≈ 5 ms). A frame that finds
+/// the encoder busy is dropped and counted: the camera is the class that gives way.
+struct CameraEncoder {
+    tx: Option<std::sync::mpsc::SyncSender<OwnedFrame>>,
+    rx: std::sync::mpsc::Receiver<Result<Encoded, String>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl CameraEncoder {
+    fn spawn(jpeg_quality: u8) -> std::io::Result<Self> {
+        let (tx, frames) = std::sync::mpsc::sync_channel::<OwnedFrame>(2);
+        let (done, rx) = std::sync::mpsc::channel();
+        let thread = std::thread::Builder::new()
+            .name("log-encoder".into())
+            .spawn(move || {
+                let mut enc = ImageEncoder::new();
+                for f in frames {
+                    let v = f.view();
+                    let mut color = CdrWriter::new();
+                    let mut depth = CdrWriter::new();
+                    let r = enc
+                        .color(&v, jpeg_quality, &mut color)
+                        .and_then(|()| enc.depth(&v, &mut depth))
+                        .map(|()| Encoded {
+                            t_ns: f.t_ns,
+                            color,
+                            depth,
+                        })
+                        .map_err(|e| format!("camera frame at {:.3} s: {e}", f.t_ns as f64 * 1e-9));
+                    if done.send(r).is_err() {
+                        break;
+                    }
+                }
+            })?;
+        Ok(CameraEncoder {
+            tx: Some(tx),
+            rx,
+            thread: Some(thread),
+        })
+    }
+
+    /// Hands a frame over; false when the encoder is busy (the frame is dropped).
+    fn offer(&self, f: OwnedFrame) -> bool {
+        self.tx.as_ref().is_some_and(|tx| tx.try_send(f).is_ok())
+    }
+
+    /// Waits for the frames handed over so far.
+    fn close(&mut self) {
+        self.tx = None;
+        if let Some(t) = self.thread.take()
+            && t.join().is_err()
+        {
+            tracing::error!("the log's camera encoder thread panicked");
+        }
+    }
+}
+
+impl Drop for CameraEncoder {
+    fn drop(&mut self) {
+        self.close();
+    }
 }
 
 /// The recorder component.
@@ -110,6 +239,13 @@ pub struct Recorder {
     cdr: CdrWriter,
     counts: BTreeMap<&'static str, u64>,
     camera_frames: u64,
+    camera_gate: RateGate,
+    odom_gate: RateGate,
+    /// One gate per child frame of the time-stamped transforms.
+    tf_gates: BTreeMap<String, RateGate>,
+    encoder: Option<CameraEncoder>,
+    /// Frames dropped because the encoder was busy.
+    camera_dropped: u64,
     next_health_ns: u64,
     last_error: String,
     write_errors: u64,
@@ -153,8 +289,22 @@ impl Recorder {
             truth: bus.subscriber()?,
             odom: bus.subscriber()?,
             visual: bus.subscriber()?,
+            wheel_cmd: bus.subscriber()?,
         };
         let now = clock.now_ns();
+        let encoder = match cfg.camera_format {
+            CameraFormat::Compressed => Some(CameraEncoder::spawn(cfg.jpeg_quality).map_err(
+                |source| LogError::Dir {
+                    dir: dir.to_path_buf(),
+                    source,
+                },
+            )?),
+            CameraFormat::Raw => None,
+        };
+        let (camera_gate, odom_gate) = (
+            RateGate::new(cfg.camera_max_hz),
+            RateGate::new(cfg.odom_max_hz),
+        );
         Ok(Recorder {
             log: LogWriter::new(cfg, dir, wall_s)?,
             subs,
@@ -163,6 +313,11 @@ impl Recorder {
             cdr: CdrWriter::new(),
             counts: BTreeMap::new(),
             camera_frames: 0,
+            camera_gate,
+            odom_gate,
+            tf_gates: BTreeMap::new(),
+            encoder,
+            camera_dropped: 0,
             next_health_ns: now,
             last_error: String::new(),
             write_errors: 0,
@@ -181,8 +336,14 @@ impl Recorder {
     }
 
     fn put(&mut self, ch: &ChannelSpec, stamp_ns: u64) {
+        let cdr = std::mem::take(&mut self.cdr);
+        self.put_bytes(ch, stamp_ns, cdr.bytes());
+        self.cdr = cdr;
+    }
+
+    fn put_bytes(&mut self, ch: &ChannelSpec, stamp_ns: u64, data: &[u8]) {
         let now = self.clock.now_ns();
-        match self.log.write(ch, now, stamp_ns, self.cdr.bytes()) {
+        match self.log.write(ch, now, stamp_ns, data) {
             Ok(true) => *self.counts.entry(ch.topic).or_insert(0) += 1,
             Ok(false) => {}
             Err(e) => {
@@ -223,10 +384,18 @@ impl Recorder {
             n += 1;
         }
         while let Some(t) = self.subs.tf.recv()? {
+            n += 1;
+            let hz = self.log.config().odom_max_hz;
+            let gate = self
+                .tf_gates
+                .entry(t.0.child.as_str().to_string())
+                .or_insert_with(|| RateGate::new(hz));
+            if !gate.pass(t.0.t_ns) {
+                continue;
+            }
             self.cdr.reset();
             ros::encode_tf(&t.0, &mut self.cdr);
             self.put(&channels::TF, t.0.t_ns);
-            n += 1;
         }
         while let Some(t) = self.subs.tf_static.recv()? {
             self.cdr.reset();
@@ -241,15 +410,24 @@ impl Recorder {
             n += 1;
         }
         while let Some(o) = self.subs.odom.recv()? {
+            n += 1;
+            if !self.odom_gate.pass(o.t_host_ns) {
+                continue;
+            }
             self.cdr.reset();
             ros::encode_odometry(&o, &mut self.cdr);
             self.put(&channels::ODOM, o.t_host_ns);
-            n += 1;
         }
         while let Some(v) = self.subs.visual.recv()? {
             self.cdr.reset();
             ros::encode_visual_pose(&v, &mut self.cdr);
             self.put(&channels::VISUAL_POSE, v.t_host_ns);
+            n += 1;
+        }
+        while let Some(c) = self.subs.wheel_cmd.recv()? {
+            self.cdr.reset();
+            ros::encode_wheel_command(&c, &mut self.cdr);
+            self.put(&channels::WHEEL_CMD, c.t_host_ns);
             n += 1;
         }
         while let Some(t) = self.subs.truth.recv()? {
@@ -265,14 +443,61 @@ impl Recorder {
             if decimation == 0 || !(self.camera_frames - 1).is_multiple_of(decimation) {
                 continue;
             }
-            self.cdr.reset();
-            ros::encode_color(&f, &mut self.cdr);
-            self.put(&channels::COLOR, f.t_host_ns);
-            self.cdr.reset();
-            ros::encode_depth(&f, &mut self.cdr);
-            self.put(&channels::DEPTH, f.t_host_ns);
+            let t = f.t_host_ns;
+            if !self.camera_gate.pass(t) {
+                continue;
+            }
+            match &self.encoder {
+                Some(enc) => {
+                    if !enc.offer(OwnedFrame::copy_of(&f)) {
+                        self.camera_dropped += 1;
+                        if self.camera_dropped.is_power_of_two() {
+                            tracing::warn!(
+                                dropped = self.camera_dropped,
+                                "the log's camera encoder is busy: frame not logged"
+                            );
+                        }
+                    }
+                }
+                None => {
+                    self.cdr.reset();
+                    ros::encode_color(&f, &mut self.cdr);
+                    self.put(&channels::COLOR, t);
+                    self.cdr.reset();
+                    ros::encode_depth(&f, &mut self.cdr);
+                    self.put(&channels::DEPTH, t);
+                }
+            }
         }
+        n += self.write_encoded();
         Ok(n)
+    }
+
+    /// Writes the frames the encoder finished.
+    fn write_encoded(&mut self) -> u64 {
+        let mut done = Vec::new();
+        if let Some(enc) = &self.encoder {
+            while let Ok(r) = enc.rx.try_recv() {
+                done.push(r);
+            }
+        }
+        let n = done.len() as u64;
+        for r in done {
+            match r {
+                Ok(e) => {
+                    self.put_bytes(&channels::COLOR_JPEG, e.t_ns, e.color.bytes());
+                    self.put_bytes(&channels::DEPTH_PNG, e.t_ns, e.depth.bytes());
+                }
+                Err(msg) => {
+                    self.write_errors += 1;
+                    if self.write_errors == 1 || self.write_errors.is_power_of_two() {
+                        tracing::error!(error = %msg, "camera frame not logged");
+                    }
+                    self.last_error = msg;
+                }
+            }
+        }
+        n
     }
 
     fn report(&mut self, now: u64, state: LinkState) {
@@ -291,7 +516,7 @@ impl Recorder {
             t_host_ns: now,
             frames: s.messages,
             published: s.messages,
-            drops: s.dropped,
+            drops: s.dropped + self.camera_dropped,
             framing_errors: self.write_errors,
             connects: s.files,
             disconnects: s.deleted,
@@ -353,6 +578,11 @@ impl Component for Recorder {
         if let Err(e) = self.drain() {
             tracing::warn!(error = %e, "draining the bus at shutdown");
         }
+        // and every frame handed to the encoder
+        if let Some(enc) = self.encoder.as_mut() {
+            enc.close();
+        }
+        self.write_encoded();
         if let Err(e) = self.log.finish() {
             tracing::error!(error = %e, "finishing the log file");
         }

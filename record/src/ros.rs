@@ -202,6 +202,38 @@ pub fn viwo_wheel_schema() -> Schema {
     }
 }
 
+/// `viwo_msgs/msg/WheelCommand`: a wheel speed command as it was sent on the bus.
+pub fn viwo_wheel_command_schema() -> Schema {
+    Schema {
+        name: "viwo_msgs/msg/WheelCommand",
+        text:
+            "uint64 t_host_ns\nfloat32 left_rad_s\nfloat32 right_rad_s\nuint16 ttl_ms\nuint8 seq\n"
+                .into(),
+    }
+}
+
+/// `viwo_msgs/WheelCommand`.
+pub fn encode_wheel_command(c: &viwo_bus::WheelCommandMsg, w: &mut CdrWriter) {
+    w.u64(c.t_host_ns)
+        .f32(c.left_rad_s)
+        .f32(c.right_rad_s)
+        .u16(c.ttl_ms)
+        .u8(c.seq);
+}
+
+/// Back from `viwo_msgs/WheelCommand`.
+pub fn decode_wheel_command(b: &[u8]) -> Result<viwo_bus::WheelCommandMsg, CdrError> {
+    let mut r = CdrReader::new(b)?;
+    Ok(viwo_bus::WheelCommandMsg {
+        t_host_ns: r.u64()?,
+        left_rad_s: r.f32()?,
+        right_rad_s: r.f32()?,
+        ttl_ms: r.u16()?,
+        seq: r.u8()?,
+        ..Default::default()
+    })
+}
+
 /// `viwo_msgs/msg/SimTruth`: the simulator's ground truth per sample.
 pub fn viwo_truth_schema() -> Schema {
     Schema {
@@ -382,19 +414,34 @@ pub fn encode_depth(f: &RgbdFrame, w: &mut CdrWriter) {
         .u8(0)
         .u32(f.width * 2);
     let d = f.depth();
-    // f32 → f64 carries the f32's rounding (0.0001 → 0.099999997 mm): keep 7 digits
-    let to_mm = (f64::from(f.depth_scale_m) / DEPTH_UNIT_M * 1e7).round() / 1e7;
-    let exact = !(to_mm.is_finite() && to_mm > 0.0) || (to_mm - 1.0).abs() < 1e-6;
+    let to_mm = depth_to_mm_factor(f.depth_scale_m);
     let mut bytes = Vec::with_capacity(d.len() * 2);
     for &v in d {
-        let mm = if exact {
-            v
-        } else {
-            (f64::from(v) * to_mm).round().min(f64::from(u16::MAX)) as u16
-        };
-        bytes.extend_from_slice(&mm.to_le_bytes());
+        bytes.extend_from_slice(&depth_to_mm(v, to_mm).to_le_bytes());
     }
     w.bytes_seq(&bytes);
+}
+
+/// The factor from a camera's depth unit to the log's millimetres; `None` when the
+/// values are kept as they are (already mm, or a scale that makes no sense).
+pub fn depth_to_mm_factor(depth_scale_m: f32) -> Option<f64> {
+    // f32 → f64 carries the f32's rounding (0.0001 → 0.099999997 mm): keep 7 digits
+    let to_mm = (f64::from(depth_scale_m) / DEPTH_UNIT_M * 1e7).round() / 1e7;
+    let exact = !(to_mm.is_finite() && to_mm > 0.0) || (to_mm - 1.0).abs() < 1e-6;
+    (!exact).then_some(to_mm)
+}
+
+/// One depth value in mm (see [`depth_to_mm_factor`]); 0 = no data stays 0.
+pub fn depth_to_mm(v: u16, to_mm: Option<f64>) -> u16 {
+    match to_mm {
+        None => v,
+        Some(k) => (f64::from(v) * k).round().min(f64::from(u16::MAX)) as u16,
+    }
+}
+
+/// A schema with `std_msgs/Header` (and its `builtin_interfaces/Time`) as dependencies.
+pub(crate) fn with_header_deps(top: &str) -> String {
+    schema(top, &[HEADER, TIME])
 }
 
 /// The depth unit of the logged `16UC1` images, m (millimetres).
@@ -579,6 +626,32 @@ pub fn encode_health(h: &DeviceHealth, w: &mut CdrWriter) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn wheel_commands_round_trip() {
+        let c = viwo_bus::WheelCommandMsg {
+            t_host_ns: 123_456_789,
+            left_rad_s: 1.5,
+            right_rad_s: -0.25,
+            ttl_ms: 300,
+            seq: 7,
+            ..Default::default()
+        };
+        let mut w = CdrWriter::new();
+        encode_wheel_command(&c, &mut w);
+        let back = decode_wheel_command(w.bytes()).unwrap();
+        assert_eq!(
+            (
+                back.t_host_ns,
+                back.left_rad_s,
+                back.right_rad_s,
+                back.ttl_ms,
+                back.seq
+            ),
+            (c.t_host_ns, c.left_rad_s, c.right_rad_s, c.ttl_ms, c.seq)
+        );
+        assert!(decode_wheel_command(&w.bytes()[..10]).is_err());
+    }
 
     #[test]
     fn native_samples_round_trip_exactly() {
