@@ -952,6 +952,8 @@ pub struct FusionHealth {
     pub visual_accepted: u64,
     /// Rejected visual updates.
     pub visual_rejected: u64,
+    /// Of those, refused as too old (behind the filter's lag window).
+    pub visual_too_old: u64,
     /// Slip episodes.
     pub slip_events: u64,
     /// Re-initializations.

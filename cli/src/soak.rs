@@ -80,6 +80,8 @@ struct Row {
     age_p50_ms: f64,
     age_max_ms: f64,
     visual_refused: u64,
+    /// Of those, refused as too old (arrived behind the filter's lag window).
+    visual_too_old: u64,
     processed: u64,
     skipped: u64,
     tracked: u64,
@@ -336,6 +338,8 @@ fn watch(
     let mut status_at_row: Option<SlamStatus> = None;
     let mut fusion_refused = 0u64;
     let mut fusion_refused_at_row = 0u64;
+    let mut fusion_too_old = 0u64;
+    let mut fusion_too_old_at_row = 0u64;
     let mut frame_ms_max = 0.0f64;
     let mut cpu_at_row = pid.and_then(proc_usage).map_or(0.0, |u| u.1);
     let mut log_at_row = args.log_dir.as_deref().map_or(0, dir_bytes);
@@ -353,7 +357,7 @@ fn watch(
     )?;
     writeln!(
         out,
-        "| t (s) | SLAM err mean / max (m) | fused (map) err mean / max (m) | odom step max (mm) | visual Hz | age p50 / max (ms) | visual refused | frames proc / skip / tracked / lost | loops / refused | keyframes | frame ms max | RSS MiB | CPU % | log MB (MB/s) |"
+        "| t (s) | SLAM err mean / max (m) | fused (map) err mean / max (m) | odom step max (mm) | visual Hz | age p50 / max (ms) | visual refused (too old) | frames proc / skip / tracked / lost | loops / refused | keyframes | frame ms max | RSS MiB | CPU % | log MB (MB/s) |"
     )?;
     writeln!(
         out,
@@ -422,6 +426,7 @@ fn watch(
         }
         while let Some(m) = fusion_sub.recv_sample()? {
             fusion_refused = m.visual_rejected;
+            fusion_too_old = m.visual_too_old;
         }
         if let Some(mt) = cam_mount {
             let newest = truth.t.last().copied().unwrap_or(0);
@@ -474,6 +479,7 @@ fn watch(
                 age_p50_ms: sorted.get(sorted.len() / 2).copied().unwrap_or(f64::NAN),
                 age_max_ms: sorted.last().copied().unwrap_or(f64::NAN),
                 visual_refused: fusion_refused - fusion_refused_at_row.min(fusion_refused),
+                visual_too_old: fusion_too_old - fusion_too_old_at_row.min(fusion_too_old),
                 processed: st.processed - s0.processed.min(st.processed),
                 skipped: st.skipped - s0.skipped.min(st.skipped),
                 tracked: st.tracked - s0.tracked.min(st.tracked),
@@ -490,7 +496,7 @@ fn watch(
             let log_rate = (log.saturating_sub(log_at_row)) as f64 / 1e6 / dt;
             writeln!(
                 out,
-                "| {:.0}–{:.0} | {:.4} / {:.4} | {:.4} / {:.4} | {:.1} | {:.1} | {:.0} / {:.0} | {} | {} / {} / {} / {} | {} / {} | {} | {:.1} | {:.1} | {:.0} | {:.1} ({:.2}) |",
+                "| {:.0}–{:.0} | {:.4} / {:.4} | {:.4} / {:.4} | {:.1} | {:.1} | {:.0} / {:.0} | {} ({}) | {} / {} / {} / {} | {} / {} | {} | {:.1} | {:.1} | {:.0} | {:.1} ({:.2}) |",
                 row.t0_s,
                 row.t1_s,
                 row.slam_mean,
@@ -502,6 +508,7 @@ fn watch(
                 row.age_p50_ms,
                 row.age_max_ms,
                 row.visual_refused,
+                row.visual_too_old,
                 row.processed,
                 row.skipped,
                 row.tracked,
@@ -539,6 +546,7 @@ fn watch(
             truth.p.drain(..k);
             status_at_row = status;
             fusion_refused_at_row = fusion_refused;
+            fusion_too_old_at_row = fusion_too_old;
             frame_ms_max = 0.0;
             odom_step_max = 0.0;
             cpu_at_row = cpu;
@@ -580,12 +588,12 @@ fn write_csv(path: &Path, rows: &[Row]) -> Result<()> {
         std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
     writeln!(
         f,
-        "t0_s,t1_s,slam_err_mean_m,slam_err_max_m,fused_err_mean_m,fused_err_max_m,odom_step_max_mm,visual_hz,age_p50_ms,age_max_ms,visual_refused,processed,skipped,tracked,lost,loops,links_refused,keyframes,frame_ms_max,rss_mib,cpu_pct,log_mb"
+        "t0_s,t1_s,slam_err_mean_m,slam_err_max_m,fused_err_mean_m,fused_err_max_m,odom_step_max_mm,visual_hz,age_p50_ms,age_max_ms,visual_refused,visual_too_old,processed,skipped,tracked,lost,loops,links_refused,keyframes,frame_ms_max,rss_mib,cpu_pct,log_mb"
     )?;
     for r in rows {
         writeln!(
             f,
-            "{:.1},{:.1},{:.5},{:.5},{:.5},{:.5},{:.2},{:.2},{:.1},{:.1},{},{},{},{},{},{},{},{},{:.2},{:.1},{:.1},{:.2}",
+            "{:.1},{:.1},{:.5},{:.5},{:.5},{:.5},{:.2},{:.2},{:.1},{:.1},{},{},{},{},{},{},{},{},{},{:.2},{:.1},{:.1},{:.2}",
             r.t0_s,
             r.t1_s,
             r.slam_mean,
@@ -597,6 +605,7 @@ fn write_csv(path: &Path, rows: &[Row]) -> Result<()> {
             r.age_p50_ms,
             r.age_max_ms,
             r.visual_refused,
+            r.visual_too_old,
             r.processed,
             r.skipped,
             r.tracked,

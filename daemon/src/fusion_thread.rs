@@ -205,6 +205,7 @@ impl FusionThread {
             wheel_rejected: wheel_rej,
             visual_accepted: visual(|k| k.accepted),
             visual_rejected: visual(|k| k.rejected()),
+            visual_too_old: visual(|k| k.rejected_too_old),
             slip_events: h.slip.events,
             resets: h.resets,
             track_width_m: est(&c.track_width_m),

@@ -75,10 +75,22 @@ fn main() {
     let lap_of =
         |t_ns: i64| (((t_ns - common::T0_NS) as f64 * 1e-9 / lap_s) as usize).min(laps - 1);
     let keyframe_laps: Vec<usize> = r.keyframes.iter().map(|(t, _)| lap_of(*t)).collect();
+    // A jump in the odometry: its step between two frames less the true motion.
+    let odom_jumps: Vec<(i64, f64)> = r
+        .odom_trajectory
+        .windows(2)
+        .map(|w| {
+            let (t0, a) = w[0];
+            let (t1, b) = w[1];
+            let d_odom = b.translation.vector - a.translation.vector;
+            let d_true = truth(t1).translation.vector - truth(t0).translation.vector;
+            (t1, (d_odom - d_true).norm())
+        })
+        .collect();
     println!(
-        "| lap | frames | lost | frame ms p50 / p99 / max | frames > 33 ms | keyframes | SLAM error mean / max (m) | fused error mean / max (m) |"
+        "| lap | frames | lost | frame ms p50 / p99 / max | frames > 33 ms | keyframes | SLAM error mean / max (m) | fused error mean / max (m) | odom jump max (mm) |"
     );
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|");
     for lap in 0..laps {
         let idx: Vec<usize> = (0..r.frames.len())
             .filter(|&i| lap_of(r.frames[i].t_ns) == lap)
@@ -101,8 +113,13 @@ fn main() {
         };
         let (sm, sx) = err(&mut r.slam_trajectory.iter().copied());
         let (fm, fx) = err(&mut fused.iter().map(|(t, p)| (*t, *p)));
+        let jump = odom_jumps
+            .iter()
+            .filter(|(t, _)| lap_of(*t) == lap)
+            .map(|j| j.1)
+            .fold(0.0, f64::max);
         println!(
-            "| {} | {} | {} | {:.1} / {:.1} / {:.1} | {} | {} | {:.4} / {:.4} | {:.4} / {:.4} |",
+            "| {} | {} | {} | {:.1} / {:.1} / {:.1} | {} | {} | {:.4} / {:.4} | {:.4} / {:.4} | {:.1} |",
             lap + 1,
             idx.len(),
             lost,
@@ -114,7 +131,8 @@ fn main() {
             sm,
             sx,
             fm,
-            fx
+            fx,
+            jump * 1e3
         );
     }
     println!(

@@ -118,6 +118,9 @@ pub struct OfflineRun {
     pub slam_trajectory: Vec<(i64, Isometry3<f64>)>,
     /// The filter's output just after each frame's update, map frame.
     pub fused_trajectory: Vec<(i64, Isometry3<f64>)>,
+    /// The same in the filter's own frame (odom, REP-105): what a navigation stack
+    /// gets, which must stay continuous when the map jumps.
+    pub odom_trajectory: Vec<(i64, Isometry3<f64>)>,
     /// The optimized keyframe trajectory at the end (`T_map_base`).
     pub keyframes: Vec<(i64, Isometry3<f64>)>,
     /// Every loop closure / proximity link event.
@@ -160,6 +163,7 @@ impl OfflineRun {
             mode,
             slam_trajectory: Vec::with_capacity(total),
             fused_trajectory: Vec::with_capacity(total),
+            odom_trajectory: Vec::with_capacity(total),
             keyframes: Vec::new(),
             links: Vec::new(),
             stats: SlamStats::default(),
@@ -365,6 +369,7 @@ pub fn run(
             // SLAM corrected since (loop closures it has not followed).
             if r.status != TrackingStatus::NotLocalized {
                 out.fused_trajectory.push((tn, r.map_to_odom * p));
+                out.odom_trajectory.push((tn, p));
             }
             before = Some((tn, p));
         }

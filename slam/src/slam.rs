@@ -162,6 +162,9 @@ pub struct SlamStats {
     pub retrievals: u64,
     /// Relocalizations (localization mode, or after being lost).
     pub relocalizations: u64,
+    /// Revisits whose pose snapped onto the old keyframes by more than the filter's
+    /// lag (`T_map_odom` took the step; the odometry did not).
+    pub revisit_snaps: u64,
     /// Frames whose pose came from descriptor matching against the newest keyframes
     /// after guided matching failed or was weak.
     pub recoveries: u64,
@@ -235,6 +238,8 @@ pub struct Slam {
     /// On a revisit, the local map was rebuilt around the pose to load the keyframes
     /// ahead before a new keyframe is made.
     revisit_rebuilt: bool,
+    /// This frame was tracked mostly on older keyframes (a revisit with odometry).
+    tracked_on_old: bool,
     lost_frames: u32,
     t_map_odom: Isometry3<f64>,
     localized: bool,
@@ -267,6 +272,13 @@ impl std::fmt::Debug for Slam {
 const MAP_ODOM_RESYNC_M: f64 = 1.0;
 /// The same for the rotation, deg.
 const MAP_ODOM_RESYNC_DEG: f64 = 20.0;
+/// A frame tracked on older keyframes (a revisit) whose pose is further than this from
+/// where `T_map_odom` puts the filter snapped onto the old map: the lap's drift in one
+/// frame. That step is the map's (REP-105): `T_map_odom` takes it, the odometry that a
+/// navigation stack follows does not (it stepped 33–37 mm in every soak), m …
+const MAP_ODOM_SNAP_M: f64 = 0.015;
+/// … and deg.
+const MAP_ODOM_SNAP_DEG: f64 = 0.75;
 
 /// The prior gate never widens beyond this, m …
 const PRIOR_GATE_MAX_M: f64 = 0.5;
@@ -345,6 +357,7 @@ impl Slam {
             last_kf: None,
             kf_ref_inliers: 0,
             revisit_rebuilt: false,
+            tracked_on_old: false,
             lost_frames: 0,
             t_map_odom: Isometry3::identity(),
             prior_gate: true,
@@ -533,6 +546,7 @@ impl Slam {
             )));
         }
         self.stats.frames += 1;
+        self.tracked_on_old = false;
         let t0 = self.now_ms();
         self.tracker.extract(view);
         let t1 = self.now_ms();
@@ -594,6 +608,14 @@ impl Slam {
                 // differences are the filter's to correct with this pose.
                 let meas = p * self.t_base_cam.inverse() * o.inverse();
                 let d = self.t_map_odom.inverse() * meas;
+                if self.tracked_on_old
+                    && !res.jumped
+                    && (d.translation.vector.norm() > MAP_ODOM_SNAP_M
+                        || d.rotation.angle() > MAP_ODOM_SNAP_DEG.to_radians())
+                {
+                    res.jumped = true;
+                    self.stats.revisit_snaps += 1;
+                }
                 if res.jumped
                     || d.translation.vector.norm() > MAP_ODOM_RESYNC_M
                     || d.rotation.angle() > MAP_ODOM_RESYNC_DEG.to_radians()
@@ -825,6 +847,7 @@ impl Slam {
                     // With the odometry guiding tracking (a robot on its laps); for the
                     // camera alone it was measured worse (TUM fr1_rpy every 2nd frame).
                     && reuse;
+                self.tracked_on_old = on_old_path;
                 let revisit = on_old_path && !far;
                 if on_old_path && (far || thinning) && !self.revisit_rebuilt {
                     self.local_dirty = true;
