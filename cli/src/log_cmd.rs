@@ -19,6 +19,7 @@ use viwo_record::ros;
 /// for a directory also how many hours of each class the configured caps keep at the
 /// measured rates.
 pub fn info(path: &Path, config: Option<&Path>) -> Result<()> {
+    use viwo_record::log::{core_of_camera, is_camera_file};
     let mut out = std::io::stdout().lock();
     let files = if path.is_dir() {
         let mut v: Vec<PathBuf> = std::fs::read_dir(path)
@@ -27,9 +28,7 @@ pub fn info(path: &Path, config: Option<&Path>) -> Result<()> {
             .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
             // a camera file is read with its core file; an orphan (its core file
             // deleted by hand) on its own
-            .filter(|p| {
-                !viwo_record::log::is_camera_file(p) || !core_of(p).is_some_and(|c| c.exists())
-            })
+            .filter(|p| !is_camera_file(p) || !core_of_camera(p).is_some_and(|c| c.exists()))
             .collect();
         v.sort();
         if v.is_empty() {
@@ -166,7 +165,7 @@ pub fn info(path: &Path, config: Option<&Path>) -> Result<()> {
     let (mut core_disk, mut cam_disk) = (0u64, 0u64);
     for f in &files {
         let len = |p: &Path| std::fs::metadata(p).map(|m| m.len()).unwrap_or(0);
-        if viwo_record::log::is_camera_file(f) {
+        if is_camera_file(f) {
             cam_disk += len(f);
         } else {
             core_disk += len(f);
@@ -235,7 +234,7 @@ pub fn info(path: &Path, config: Option<&Path>) -> Result<()> {
 /// of the same run for comparing replays.
 pub fn compress(input: &Path, out_dir: &Path, config: Option<&Path>) -> Result<()> {
     use viwo_record::cdr::CdrWriter;
-    use viwo_record::compressed::{self as images, FrameView, ImageEncoder, Plane};
+    use viwo_record::compressed::{self as images, FramePairer, FrameView, ImageEncoder};
     use viwo_record::recorder::{channel_of, channels};
     let mut cfg = match config {
         Some(p) => viwod::Config::load(p, viwod::Mode::Sim)?.log,
@@ -250,12 +249,11 @@ pub fn compress(input: &Path, out_dir: &Path, config: Option<&Path>) -> Result<(
     let mut enc = ImageEncoder::new();
     let mut gate = viwo_record::log::RateGate::new(cfg.camera_max_hz);
     let mut cdr = CdrWriter::new();
-    let mut color: (Option<u64>, Vec<u8>) = (None, Vec::new());
-    let mut depth: (Option<u64>, Vec<u16>) = (None, Vec::new());
+    let mut pairer = FramePairer::new();
     let (mut copied, mut frames, mut kept, mut bad, mut unknown) = (0u64, 0u64, 0u64, 0u64, 0u64);
     for m in log.messages()? {
         let m = m.as_logged();
-        let Some(plane) = images::plane_of(m.topic) else {
+        if images::plane_of(m.topic).is_none() {
             match channel_of(m.topic) {
                 Some(ch) => {
                     w.write(ch, m.log_time_ns, m.publish_time_ns, m.data)?;
@@ -264,29 +262,20 @@ pub fn compress(input: &Path, out_dir: &Path, config: Option<&Path>) -> Result<(
                 None => unknown += 1,
             }
             continue;
-        };
+        }
         let Some((width, height)) = size else {
             bad += 1;
             continue;
         };
-        let r = match plane {
-            Plane::Color => images::decode_color(m.topic, m.data, width, height, &mut color.1)
-                .map(|t| color.0 = Some(t)),
-            Plane::Depth => images::decode_depth(m.topic, m.data, width, height, &mut depth.1)
-                .map(|t| depth.0 = Some(t)),
+        let tc = match pairer.push(m.topic, m.data, width, height) {
+            Ok(Some(t)) => t,
+            Ok(None) => continue,
+            Err(_) => {
+                bad += 1;
+                continue;
+            }
         };
-        if r.is_err() {
-            bad += 1;
-            continue;
-        }
-        let (Some(tc), Some(td)) = (color.0, depth.0) else {
-            continue;
-        };
-        if tc != td {
-            continue;
-        }
         frames += 1;
-        (color.0, depth.0) = (None, None);
         if !gate.pass(tc) {
             continue;
         }
@@ -295,8 +284,8 @@ pub fn compress(input: &Path, out_dir: &Path, config: Option<&Path>) -> Result<(
             width,
             height,
             depth_scale_m: ros::DEPTH_UNIT_M as f32,
-            rgb: &color.1,
-            depth: &depth.1,
+            rgb: pairer.rgb(),
+            depth: pairer.depth(),
         };
         cdr.reset();
         enc.color(&f, cfg.jpeg_quality, &mut cdr)?;
@@ -338,13 +327,6 @@ pub fn compress(input: &Path, out_dir: &Path, config: Option<&Path>) -> Result<(
         );
     }
     Ok(())
-}
-
-/// The core file of a camera file (`X.camera.mcap` → `X.mcap`).
-fn core_of(camera: &Path) -> Option<PathBuf> {
-    let name = camera.file_name()?.to_str()?;
-    let stem = name.strip_suffix(viwo_record::log::CAMERA_SUFFIX)?;
-    Some(camera.with_file_name(format!("{stem}.mcap")))
 }
 
 /// `viwo log recover FILE`: the file and, when it has one, its camera twin.
@@ -465,7 +447,7 @@ pub fn replay(
     looping: bool,
     stop: Arc<AtomicBool>,
 ) -> Result<()> {
-    use viwo_record::compressed::{self as images, Plane, topics};
+    use viwo_record::compressed::{self as images, topics};
     if !(rate > 0.0 && rate.is_finite()) {
         bail!("--rate must be > 0, got {rate}");
     }
@@ -497,9 +479,7 @@ pub fn replay(
         let t_start = clock.now_ns();
         let mut t_log0: Option<u64> = None;
         let (mut n_imu, mut n_wheel, mut n_frames) = (0u64, 0u64, 0u64);
-        // the latest decoded image of each plane: stamp (None once used) and pixels
-        let mut color: (Option<u64>, Vec<u8>) = (None, Vec::new());
-        let mut depth: (Option<u64>, Vec<u16>) = (None, Vec::new());
+        let mut pairer = viwo_record::compressed::FramePairer::new();
         let mut bad_images = 0u64;
         for m in log.messages()? {
             if stop.load(Ordering::Relaxed) {
@@ -537,44 +517,27 @@ pub fn replay(
                     let Some((w, h)) = frame_size(&s.camera) else {
                         continue;
                     };
-                    let Ok((plane, tm)) = images::image_stamp(topic, m.data()) else {
-                        continue;
-                    };
-                    let ok = match plane {
-                        Plane::Color => {
-                            images::decode_color(topic, m.data(), w, h, &mut color.1).is_ok()
-                        }
-                        Plane::Depth => {
-                            images::decode_depth(topic, m.data(), w, h, &mut depth.1).is_ok()
+                    let tc = match pairer.push(topic, m.data(), w, h) {
+                        Ok(Some(t)) => t,
+                        Ok(None) => continue,
+                        Err(_) => {
+                            bad_images += 1;
+                            continue;
                         }
                     };
-                    if !ok {
-                        bad_images += 1;
-                        continue;
-                    }
-                    match plane {
-                        Plane::Color => color.0 = Some(tm),
-                        Plane::Depth => depth.0 = Some(tm),
-                    }
-                    if let (Some(tc), Some(td)) = (color.0, depth.0)
-                        && tc == td
-                    {
-                        n_frames += 1;
-                        frame_pub.publish_in_place(|f| {
-                            f.seq = n_frames;
-                            f.t_host_ns = tc;
-                            f.t_rx_ns = t;
-                            f.t_device_ns = tc;
-                            f.color_format = ColorFormat::Rgb8 as u32;
-                            f.depth_scale_m = ros::DEPTH_UNIT_M as f32;
-                            f.flags = RgbdFrame::HAS_COLOR | RgbdFrame::HAS_DEPTH;
-                            let (rgb, dep) = f.images_mut(w, h);
-                            rgb.copy_from_slice(&color.1[..rgb.len()]);
-                            dep.copy_from_slice(&depth.1[..dep.len()]);
-                        })?;
-                        color.0 = None;
-                        depth.0 = None;
-                    }
+                    n_frames += 1;
+                    frame_pub.publish_in_place(|f| {
+                        f.seq = n_frames;
+                        f.t_host_ns = tc;
+                        f.t_rx_ns = t;
+                        f.t_device_ns = tc;
+                        f.color_format = ColorFormat::Rgb8 as u32;
+                        f.depth_scale_m = ros::DEPTH_UNIT_M as f32;
+                        f.flags = RgbdFrame::HAS_COLOR | RgbdFrame::HAS_DEPTH;
+                        let (rgb, dep) = f.images_mut(w, h);
+                        rgb.copy_from_slice(&pairer.rgb()[..rgb.len()]);
+                        dep.copy_from_slice(&pairer.depth()[..dep.len()]);
+                    })?;
                 }
             }
         }

@@ -519,6 +519,61 @@ pub fn decode_depth(
     }
 }
 
+/// Pairs a log's colour and depth images by stamp into RGB-D frames: each image message
+/// is decoded into the slot of its plane, and a frame is complete when both slots hold
+/// the same stamp.
+#[derive(Debug, Default)]
+pub struct FramePairer {
+    color: (Option<u64>, Vec<u8>),
+    depth: (Option<u64>, Vec<u16>),
+}
+
+impl FramePairer {
+    /// A pairer with empty slots.
+    pub fn new() -> Self {
+        FramePairer::default()
+    }
+
+    /// Decodes an image message on `topic` (raw or compressed, `width`×`height`); returns
+    /// the frame's stamp when it completes one ([`Self::rgb`] and [`Self::depth`] hold it
+    /// until the next call). A message that fails to decode empties its plane's slot.
+    pub fn push(
+        &mut self,
+        topic: &str,
+        data: &[u8],
+        width: u32,
+        height: u32,
+    ) -> Result<Option<u64>, CodecError> {
+        match plane_of(topic).ok_or_else(|| CodecError::Format(topic.to_string()))? {
+            Plane::Color => {
+                self.color.0 = None;
+                self.color.0 = Some(decode_color(topic, data, width, height, &mut self.color.1)?);
+            }
+            Plane::Depth => {
+                self.depth.0 = None;
+                self.depth.0 = Some(decode_depth(topic, data, width, height, &mut self.depth.1)?);
+            }
+        }
+        match (self.color.0, self.depth.0) {
+            (Some(c), Some(d)) if c == d => {
+                (self.color.0, self.depth.0) = (None, None);
+                Ok(Some(c))
+            }
+            _ => Ok(None),
+        }
+    }
+
+    /// The colour image of the frame [`Self::push`] completed, RGB8.
+    pub fn rgb(&self) -> &[u8] {
+        &self.color.1
+    }
+
+    /// The depth image of the frame [`Self::push`] completed, mm.
+    pub fn depth(&self) -> &[u16] {
+        &self.depth.1
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -606,6 +661,28 @@ mod tests {
         assert_eq!(d_raw, d_png);
         assert_eq!(d_raw, f.depth());
         assert_eq!(plane_of("/imu"), None);
+    }
+
+    #[test]
+    fn frames_pair_by_stamp_and_a_bad_image_breaks_its_pair() {
+        let f = frame(16, 8);
+        let mut enc = ImageEncoder::new();
+        let (mut c, mut d) = (CdrWriter::new(), CdrWriter::new());
+        enc.color(&FrameView::of(&f), 90, &mut c).unwrap();
+        enc.depth(&FrameView::of(&f), &mut d).unwrap();
+        let mut p = FramePairer::new();
+        assert_eq!(p.push(topics::COLOR_JPEG, c.bytes(), 16, 8).unwrap(), None);
+        assert_eq!(
+            p.push(topics::DEPTH_PNG, d.bytes(), 16, 8).unwrap(),
+            Some(f.t_host_ns)
+        );
+        assert_eq!(p.depth(), f.depth());
+        assert_eq!(p.rgb().len(), 16 * 8 * 3);
+        // a colour image that fails leaves no colour for the next depth to pair with
+        assert_eq!(p.push(topics::COLOR_JPEG, c.bytes(), 16, 8).unwrap(), None);
+        assert!(p.push(topics::COLOR_JPEG, &c.bytes()[..40], 16, 8).is_err());
+        assert_eq!(p.push(topics::DEPTH_PNG, d.bytes(), 16, 8).unwrap(), None);
+        assert!(p.push("/imu", c.bytes(), 16, 8).is_err());
     }
 
     #[test]

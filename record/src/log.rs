@@ -62,6 +62,14 @@ pub fn camera_twin(path: &Path) -> Option<PathBuf> {
     Some(path.with_file_name(format!("{stem}{CAMERA_SUFFIX}")))
 }
 
+/// The core file a camera file belongs to (`X.camera.mcap` → `X.mcap`); `None` for a
+/// file that is not a camera file.
+pub fn core_of_camera(path: &Path) -> Option<PathBuf> {
+    let name = path.file_name()?.to_str()?;
+    let stem = name.strip_suffix(CAMERA_SUFFIX)?;
+    Some(path.with_file_name(format!("{stem}.mcap")))
+}
+
 /// Whether `path` is a camera file.
 pub fn is_camera_file(path: &Path) -> bool {
     path.file_name()
@@ -877,6 +885,12 @@ mod tests {
             );
         }
         assert_eq!(camera_twin(&camera[0].0), None);
+        assert_eq!(
+            core_of_camera(&camera[0].0)
+                .and_then(|c| camera_twin(&c))
+                .as_deref(),
+            Some(camera[0].0.as_path())
+        );
     }
 
     #[test]
