@@ -87,8 +87,12 @@ struct Row {
     tracked: u64,
     lost: u64,
     loops: u64,
+    proximity: u64,
     refused_links: u64,
+    /// Keyframes in the map (the pose graph's nodes) at the row's end.
     keyframes: u64,
+    /// Keyframes made in the row (graph reduction merges those on revisits).
+    keyframes_made: u64,
     frame_ms_max: f64,
     rss_mib: f64,
     cpu_pct: f64,
@@ -357,7 +361,7 @@ fn watch(
     )?;
     writeln!(
         out,
-        "| t (s) | SLAM err mean / max (m) | fused (map) err mean / max (m) | odom step max (mm) | visual Hz | age p50 / max (ms) | visual refused (too old) | frames proc / skip / tracked / lost | loops / refused | keyframes | frame ms max | RSS MiB | CPU % | log MB (MB/s) |"
+        "| t (s) | SLAM err mean / max (m) | fused (map) err mean / max (m) | odom step max (mm) | visual Hz | age p50 / max (ms) | visual refused (too old) | frames proc / skip / tracked / lost | loops / proximity / refused | keyframes map (made) | frame ms max | RSS MiB | CPU % | log MB (MB/s) |"
     )?;
     writeln!(
         out,
@@ -485,8 +489,11 @@ fn watch(
                 tracked: st.tracked - s0.tracked.min(st.tracked),
                 lost: st.lost - s0.lost.min(st.lost),
                 loops: st.loops_accepted - s0.loops_accepted.min(st.loops_accepted),
+                proximity: st.proximity_accepted
+                    - s0.proximity_accepted.min(st.proximity_accepted),
                 refused_links: st.links_refused - s0.links_refused.min(st.links_refused),
-                keyframes: st.keyframes,
+                keyframes: st.graph_nodes,
+                keyframes_made: st.keyframes - s0.keyframes.min(st.keyframes),
                 frame_ms_max,
                 rss_mib: rss,
                 cpu_pct: 100.0 * (cpu - cpu_at_row) / dt,
@@ -496,7 +503,7 @@ fn watch(
             let log_rate = (log.saturating_sub(log_at_row)) as f64 / 1e6 / dt;
             writeln!(
                 out,
-                "| {:.0}–{:.0} | {:.4} / {:.4} | {:.4} / {:.4} | {:.1} | {:.1} | {:.0} / {:.0} | {} ({}) | {} / {} / {} / {} | {} / {} | {} | {:.1} | {:.1} | {:.0} | {:.1} ({:.2}) |",
+                "| {:.0}–{:.0} | {:.4} / {:.4} | {:.4} / {:.4} | {:.1} | {:.1} | {:.0} / {:.0} | {} ({}) | {} / {} / {} / {} | {} / {} / {} | {} ({}) | {:.1} | {:.1} | {:.0} | {:.1} ({:.2}) |",
                 row.t0_s,
                 row.t1_s,
                 row.slam_mean,
@@ -514,8 +521,10 @@ fn watch(
                 row.tracked,
                 row.lost,
                 row.loops,
+                row.proximity,
                 row.refused_links,
                 row.keyframes,
+                row.keyframes_made,
                 row.frame_ms_max,
                 row.rss_mib,
                 row.cpu_pct,
@@ -588,12 +597,12 @@ fn write_csv(path: &Path, rows: &[Row]) -> Result<()> {
         std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
     writeln!(
         f,
-        "t0_s,t1_s,slam_err_mean_m,slam_err_max_m,fused_err_mean_m,fused_err_max_m,odom_step_max_mm,visual_hz,age_p50_ms,age_max_ms,visual_refused,visual_too_old,processed,skipped,tracked,lost,loops,links_refused,keyframes,frame_ms_max,rss_mib,cpu_pct,log_mb"
+        "t0_s,t1_s,slam_err_mean_m,slam_err_max_m,fused_err_mean_m,fused_err_max_m,odom_step_max_mm,visual_hz,age_p50_ms,age_max_ms,visual_refused,visual_too_old,processed,skipped,tracked,lost,loops,proximity,links_refused,keyframes,keyframes_made,frame_ms_max,rss_mib,cpu_pct,log_mb"
     )?;
     for r in rows {
         writeln!(
             f,
-            "{:.1},{:.1},{:.5},{:.5},{:.5},{:.5},{:.2},{:.2},{:.1},{:.1},{},{},{},{},{},{},{},{},{},{:.2},{:.1},{:.1},{:.2}",
+            "{:.1},{:.1},{:.5},{:.5},{:.5},{:.5},{:.2},{:.2},{:.1},{:.1},{},{},{},{},{},{},{},{},{},{},{},{:.2},{:.1},{:.1},{:.2}",
             r.t0_s,
             r.t1_s,
             r.slam_mean,
@@ -611,8 +620,10 @@ fn write_csv(path: &Path, rows: &[Row]) -> Result<()> {
             r.tracked,
             r.lost,
             r.loops,
+            r.proximity,
             r.refused_links,
             r.keyframes,
+            r.keyframes_made,
             r.frame_ms_max,
             r.rss_mib,
             r.cpu_pct,

@@ -88,9 +88,9 @@ fn main() {
         })
         .collect();
     println!(
-        "| lap | frames | lost | frame ms p50 / p99 / max | frames > 33 ms | keyframes | SLAM error mean / max (m) | fused error mean / max (m) | odom jump max (mm) |"
+        "| lap | frames | lost | frame ms p50 / p99 / max | frames > 33 ms | keyframes (map) | loops / proximity accepted | SLAM error mean / max (m) | fused error mean / max (m) | odom jump max (mm) |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     for lap in 0..laps {
         let idx: Vec<usize> = (0..r.frames.len())
             .filter(|&i| lap_of(r.frames[i].t_ns) == lap)
@@ -101,6 +101,8 @@ fn main() {
             .filter(|&&i| r.frames[i].status != TrackingStatus::Tracking)
             .count();
         let slow = ms.iter().filter(|&&m| m > 33.0).count();
+        let loops: u32 = idx.iter().map(|&i| r.frames[i].loops_accepted).sum();
+        let prox: u32 = idx.iter().map(|&i| r.frames[i].proximity_accepted).sum();
         ms.sort_by(f64::total_cmp);
         let q = |p: f64| common::quantile(&ms, p);
         let err = |traj: &mut dyn Iterator<Item = (i64, Isometry3<f64>)>| {
@@ -119,7 +121,7 @@ fn main() {
             .map(|j| j.1)
             .fold(0.0, f64::max);
         println!(
-            "| {} | {} | {} | {:.1} / {:.1} / {:.1} | {} | {} | {:.4} / {:.4} | {:.4} / {:.4} | {:.1} |",
+            "| {} | {} | {} | {:.1} / {:.1} / {:.1} | {} | {} | {} / {} | {:.4} / {:.4} | {:.4} / {:.4} | {:.1} |",
             lap + 1,
             idx.len(),
             lost,
@@ -128,6 +130,8 @@ fn main() {
             ms.last().copied().unwrap_or(f64::NAN),
             slow,
             keyframe_laps.iter().filter(|&&l| l == lap).count(),
+            loops,
+            prox,
             sm,
             sx,
             fm,
@@ -136,12 +140,17 @@ fn main() {
         );
     }
     println!(
-        "whole run: APE SLAM {:.4} m, fused {:.4} m (SE(3)-aligned); loops accepted {}, refused {}; optimizations {}; wall {:.0} s",
+        "whole run: APE SLAM {:.4} m, fused {:.4} m (SE(3)-aligned); loops accepted {}, refused {}; optimizations {}; keyframes made {}, merged {} ({} loop checks), in the map {}; graph edges {}; wall {:.0} s",
         row.ape_slam_m,
         row.ape_fused_m,
         r.loops_accepted(),
         r.links.iter().filter(|l| !l.accepted).count(),
         r.stats.optimizations,
+        r.stats.keyframes,
+        r.stats.keyframes_merged,
+        r.stats.revisit_checks,
+        r.keyframes.len(),
+        r.graph_edges,
         (clock.now_ns() - t_wall) as f64 * 1e-9
     );
 }

@@ -41,6 +41,17 @@ pub struct MemoryConfig {
     /// Neighbours of a loop hypothesis brought back from long-term memory, links deep
     /// (default 2).
     pub retrieval_depth: usize,
+    /// Graph reduction (RTAB-Map's `Mem/ReduceGraph`): a new keyframe on a revisit that
+    /// lies within `merge_distance_m` and `merge_angle_deg` of an older keyframe it is
+    /// tracked on or linked to is merged into it (its edges move to the older keyframe,
+    /// its data is dropped), so the map grows with the area explored, not with time.
+    /// With the filter's odometry only (the daemon), like `tracking.reuse_keyframes`
+    /// (default true).
+    pub reduce_graph: bool,
+    /// Graph reduction's distance, m (default 0.2).
+    pub merge_distance_m: f64,
+    /// Graph reduction's angle, deg (default 10).
+    pub merge_angle_deg: f64,
 }
 
 impl Default for MemoryConfig {
@@ -51,6 +62,9 @@ impl Default for MemoryConfig {
             time_threshold_ms: 0.0,
             transfer_batch: 5,
             retrieval_depth: 2,
+            reduce_graph: true,
+            merge_distance_m: 0.2,
+            merge_angle_deg: 10.0,
         }
     }
 }
@@ -213,6 +227,21 @@ impl SlamConfig {
             bad(
                 "memory.max_wm_nodes",
                 "must exceed memory.stm_size (or be 0 = unbounded)",
+            );
+        }
+        let m = &self.memory;
+        if !(m.merge_distance_m.is_finite() && m.merge_distance_m >= 0.0 && m.merge_distance_m <= 2.0)
+        {
+            bad("memory.merge_distance_m", "must be in [0, 2] m");
+        }
+        if !(m.merge_angle_deg.is_finite() && m.merge_angle_deg >= 0.0 && m.merge_angle_deg <= 90.0)
+        {
+            bad("memory.merge_angle_deg", "must be in [0, 90] deg");
+        }
+        if !(l.revisit_interval_s.is_finite() && l.revisit_interval_s >= 0.0) {
+            bad(
+                "loop_closure.revisit_interval_s",
+                "must be ≥ 0 s (0 = loops checked at new keyframes only)",
             );
         }
         let g = &self.grid;

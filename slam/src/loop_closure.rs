@@ -49,6 +49,12 @@ pub struct LoopConfig {
     /// shipped one (default none; RTAB-Map's `Kp/DictionaryPath`). A saved map's words
     /// belong to the vocabulary it was made with.
     pub vocabulary: Option<std::path::PathBuf>,
+    /// On a revisit (tracked on older keyframes, with the filter's odometry), a frame
+    /// that makes no keyframe is still checked for loops this often, s: it becomes a
+    /// keyframe for the check and graph reduction merges it into the keyframe it was
+    /// tracked on, so the map does not grow (RTAB-Map makes a node every second; its
+    /// rehearsal merges the redundant ones). 0 = loops only at new keyframes (default 5).
+    pub revisit_interval_s: f64,
 }
 
 impl Default for LoopConfig {
@@ -66,6 +72,7 @@ impl Default for LoopConfig {
             gate_floor_m: 0.3,
             standout_sigma: 3.0,
             vocabulary: None,
+            revisit_interval_s: 5.0,
         }
     }
 }

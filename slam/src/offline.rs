@@ -125,6 +125,8 @@ pub struct OfflineRun {
     pub keyframes: Vec<(i64, Isometry3<f64>)>,
     /// Every loop closure / proximity link event.
     pub links: Vec<LinkEvent>,
+    /// Edges of the pose graph at the end.
+    pub graph_edges: usize,
     /// SLAM counters.
     pub stats: SlamStats,
     /// Visual poses the filter applied / rejected.
@@ -154,6 +156,10 @@ pub struct FrameLog {
     pub odom: Option<Isometry3<f64>>,
     /// The map pose jumped.
     pub jumped: bool,
+    /// Loop closures (appearance) accepted at this frame.
+    pub loops_accepted: u32,
+    /// Proximity links accepted at this frame.
+    pub proximity_accepted: u32,
 }
 
 impl OfflineRun {
@@ -166,6 +172,7 @@ impl OfflineRun {
             odom_trajectory: Vec::with_capacity(total),
             keyframes: Vec::new(),
             links: Vec::new(),
+            graph_edges: 0,
             stats: SlamStats::default(),
             visual_accepted: 0,
             visual_rejected: 0,
@@ -186,6 +193,16 @@ impl OfflineRun {
             inliers: r.inliers,
             odom,
             jumped: r.jumped,
+            loops_accepted: r
+                .links
+                .iter()
+                .filter(|l| l.accepted && l.kind == "loop")
+                .count() as u32,
+            proximity_accepted: r
+                .links
+                .iter()
+                .filter(|l| l.accepted && l.kind != "loop")
+                .count() as u32,
         });
         if let Some(p) = r.pose_map_base {
             self.slam_trajectory.push((t_ns, p));
@@ -383,6 +400,7 @@ pub fn run(
     out.visual_accepted = h.counts.visual_pose.accepted;
     out.visual_rejected = h.counts.visual_pose.rejected();
     out.keyframes = slam.keyframe_trajectory();
+    out.graph_edges = slam.graph().edges.len();
     out.stats = slam.stats();
     Ok(out)
 }
@@ -417,6 +435,7 @@ fn run_camera_only(
     }
     out.fused_trajectory = out.slam_trajectory.clone();
     out.keyframes = slam.keyframe_trajectory();
+    out.graph_edges = slam.graph().edges.len();
     out.stats = slam.stats();
     Ok(out)
 }

@@ -140,8 +140,14 @@ pub struct SlamStats {
     pub tracked: u64,
     /// Frames lost.
     pub lost: u64,
-    /// Keyframes made.
+    /// Keyframes made (those merged included: the map holds `keyframes −
+    /// keyframes_merged`).
     pub keyframes: u64,
+    /// Keyframes merged into an older one by graph reduction (`memory.reduce_graph`).
+    pub keyframes_merged: u64,
+    /// Revisit frames made keyframes only to be checked for loops
+    /// (`loop_closure.revisit_interval_s`).
+    pub revisit_checks: u64,
     /// Loop hypotheses over the threshold.
     pub loop_hypotheses: u64,
     /// Loop closures verified geometrically.
@@ -234,6 +240,8 @@ pub struct Slam {
     /// `T_map_camera` of the last tracked frame (the prior gate's reference).
     last_tracked: Option<Isometry3<f64>>,
     last_kf: Option<u64>,
+    /// Time of the newest keyframe made (merged or not), ns.
+    last_kf_t_ns: Option<i64>,
     kf_ref_inliers: usize,
     /// On a revisit, the local map was rebuilt around the pose to load the keyframes
     /// ahead before a new keyframe is made.
@@ -355,6 +363,7 @@ impl Slam {
             velocity: None,
             last_tracked: None,
             last_kf: None,
+            last_kf_t_ns: None,
             kf_ref_inliers: 0,
             revisit_rebuilt: false,
             tracked_on_old: false,
@@ -838,11 +847,14 @@ impl Slam {
                 // local map yet (it is loaded only by a rebuild), the local map moves along
                 // (rebuilt around the pose, the reference re-taken) before a new keyframe
                 // is made, so the keyframes grow with the area, not with the laps.
+                // Older than the newest keyframe made (`last_kf` itself is an old one
+                // after a merge).
+                let newest = self.next_id.saturating_sub(1);
                 let on_old_path = tr
                     .inliers_per_node
                     .iter()
                     .max_by_key(|(n, c)| (*c, *n))
-                    .is_some_and(|(n, _)| *n < last_kf)
+                    .is_some_and(|(n, _)| *n < newest)
                     && tr.inliers >= 2 * min_in
                     // With the odometry guiding tracking (a robot on its laps); for the
                     // camera alone it was measured worse (TUM fr1_rpy every 2nd frame).
@@ -861,7 +873,22 @@ impl Slam {
                     self.revisit_rebuilt = false;
                 }
                 let need_kf = far || (thinning && !revisit) || tr.inliers < 2 * min_in;
-                if need_kf {
+                // A revisit that makes no keyframe is still checked for loops now and
+                // then: as a keyframe that graph reduction merges right after.
+                let every_s = self.cfg.loop_closure.revisit_interval_s;
+                let check = !need_kf
+                    && revisit
+                    && self.cfg.memory.reduce_graph
+                    && self.cfg.loop_closure.enabled
+                    && every_s > 0.0
+                    && self
+                        .last_kf_t_ns
+                        .is_some_and(|t| (res.t_ns - t) as f64 * 1e-9 >= every_s);
+                // The keyframes this frame shares points with, most shared first.
+                let mut shared: Vec<(usize, u64)> =
+                    tr.inliers_per_node.iter().map(|(n, c)| (*c, *n)).collect();
+                shared.sort_unstable_by(|a, b| b.cmp(a));
+                if need_kf || check {
                     self.revisit_rebuilt = false;
                     let d = rel.translation.vector.norm();
                     let a = angle(&rel);
@@ -880,6 +907,9 @@ impl Slam {
                     // The adjustment refines the new pose by millimetres; only the
                     // loop closure below makes the map jump.
                     let adjusted = self.graph.poses.get(&id).copied().unwrap_or(tr.pose);
+                    if check {
+                        self.stats.revisit_checks += 1;
+                    }
                     self.detect_links(id, res)?;
                     if let Some(p) = self.graph.poses.get(&id) {
                         if (p.translation.vector - adjusted.translation.vector).norm() > 1e-6 {
@@ -888,6 +918,27 @@ impl Slam {
                         res.pose_map_camera = Some(*p);
                         self.last_pose = Some(*p);
                         self.last_tracked = Some(*p);
+                    }
+                    if reuse && self.cfg.memory.reduce_graph {
+                        let linked: Vec<u64> = shared
+                            .iter()
+                            .filter(|(c, _)| check || *c >= min_in)
+                            .map(|(_, n)| *n)
+                            .collect();
+                        // A loop check's keyframe always goes (the frame was tracked
+                        // within a keyframe's distance of the old ones); a keyframe made
+                        // for its motion only when it is close to one.
+                        let (d, a) = if check {
+                            let t = &self.cfg.tracking;
+                            (2.0 * t.keyframe_distance_m, 2.0 * t.keyframe_angle_deg)
+                        } else {
+                            let m = &self.cfg.memory;
+                            (m.merge_distance_m, m.merge_angle_deg)
+                        };
+                        if let Some(into) = self.redundant_with(id, &linked, d, a) {
+                            self.merge_into(id, into);
+                            res.keyframe = None;
+                        }
                     }
                     self.manage_memory(id)?;
                 } else if tr.inliers as f64 >= 0.9 * self.kf_ref_inliers as f64 {
@@ -1191,9 +1242,100 @@ impl Slam {
             },
         );
         self.last_kf = Some(id);
+        self.last_kf_t_ns = Some(t_ns);
         self.stats.keyframes += 1;
         self.local_dirty = true;
         Ok(id)
+    }
+
+    /// The older keyframe that the new keyframe `id` is redundant with: among `linked`
+    /// (the keyframes its frame was tracked on) and those an edge joins it to, outside
+    /// the short-term memory, in working memory, the nearest within `max_m` and
+    /// `max_deg` of it in the graph.
+    fn redundant_with(&self, id: u64, linked: &[u64], max_m: f64, max_deg: f64) -> Option<u64> {
+        let stm = self.cfg.memory.stm_size as u64;
+        let pk = self.graph.poses.get(&id)?;
+        let by_edge = self.graph.edges.iter().filter_map(|e| {
+            if e.to == id {
+                Some(e.from)
+            } else if e.from == id {
+                Some(e.to)
+            } else {
+                None
+            }
+        });
+        linked
+            .iter()
+            .copied()
+            .chain(by_edge)
+            .filter(|j| *j + stm < id)
+            .filter(|j| self.nodes.get(j).is_some_and(|n| n.data.is_some()))
+            .filter_map(|j| {
+                let r = self.graph.poses.get(&j)?.inverse() * pk;
+                let (d, a) = (r.translation.vector.norm(), angle(&r));
+                (d <= max_m && a.to_degrees() <= max_deg).then_some((d + a, j))
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, j)| j)
+    }
+
+    /// Graph reduction: merges the new keyframe `k` into the older keyframe `j`. Its
+    /// edges are re-expressed from `j` (through the graph's `T_j_k`); an edge that would
+    /// join `j` to itself or repeat a pair the graph already links is dropped, so the
+    /// edges, like the nodes, grow with the area. The merged keyframe's rehearsal
+    /// weight goes to `j`, and tracking goes on from `j`.
+    fn merge_into(&mut self, k: u64, j: u64) {
+        let (Some(pk), Some(pj)) = (self.graph.poses.get(&k), self.graph.poses.get(&j)) else {
+            return;
+        };
+        let t_j_k = pj.inverse() * pk;
+        let t_k_j = t_j_k.inverse();
+        let edges = std::mem::take(&mut self.graph.edges);
+        let mut kept: Vec<Edge> = Vec::with_capacity(edges.len());
+        let mut moved: Vec<Edge> = Vec::new();
+        for mut e in edges {
+            if e.from != k && e.to != k {
+                kept.push(e);
+                continue;
+            }
+            if e.from == k {
+                e.from = j;
+                e.t = t_j_k * e.t;
+            }
+            if e.to == k {
+                e.to = j;
+                e.t = e.t * t_k_j;
+            }
+            if e.from != e.to {
+                moved.push(e);
+            }
+        }
+        for e in moved {
+            let pair = (e.from.min(e.to), e.from.max(e.to));
+            if !kept
+                .iter()
+                .any(|o| (o.from.min(o.to), o.from.max(o.to)) == pair)
+            {
+                kept.push(e);
+            }
+        }
+        self.graph.edges = kept;
+        self.graph.poses.remove(&k);
+        self.graph.fixed.remove(&k);
+        if let Some(n) = self.nodes.remove(&k)
+            && let Some(nj) = self.nodes.get_mut(&j)
+        {
+            nj.weight = nj.weight.saturating_add(n.weight).saturating_add(1);
+        }
+        self.index.remove(k);
+        self.scores.remove(&k);
+        self.kf_obs.remove(&k);
+        if self.last_kf == Some(k) {
+            self.last_kf = Some(j);
+        }
+        self.kf_ref_inliers = 0;
+        self.local_dirty = true;
+        self.stats.keyframes_merged += 1;
     }
 
     /// Fills the cloud of a node from the frame (called with the frame's pixels).
