@@ -321,8 +321,11 @@ fn watch(
     // odom_combined, what a navigation stack localizes with.
     let mut map_odom: std::collections::VecDeque<(i64, Isometry3<f64>)> =
         std::collections::VecDeque::new();
-    let mut last_odom: Option<(i64, Vector3<f64>)> = None;
+    // The last output: seq, time, position and velocity in the odom frame.
+    let mut last_odom: Option<(u64, i64, Vector3<f64>, Vector3<f64>)> = None;
     let mut odom_step_max = 0.0f64;
+    // Outputs this reader missed (seq gaps: the soak fell behind, not the daemon).
+    let mut odom_missed = 0u64;
     let clock = MonotonicClock::new();
     let start = clock.now_ns() as i64;
     let end = start + (args.duration * 1e9) as i64;
@@ -345,6 +348,9 @@ fn watch(
     let mut fusion_too_old = 0u64;
     let mut fusion_too_old_at_row = 0u64;
     let mut frame_ms_max = 0.0f64;
+    // When accepted links arrive: appearance loops, and loops or proximity links.
+    let mut loop_gaps = LinkGaps::default();
+    let mut link_gaps = LinkGaps::default();
     let mut cpu_at_row = pid.and_then(proc_usage).map_or(0.0, |u| u.1);
     let mut log_at_row = args.log_dir.as_deref().map_or(0, dir_bytes);
     let mut rows: Vec<Row> = Vec::new();
@@ -361,7 +367,7 @@ fn watch(
     )?;
     writeln!(
         out,
-        "| t (s) | SLAM err mean / max (m) | fused (map) err mean / max (m) | odom step max (mm) | visual Hz | age p50 / max (ms) | visual refused (too old) | frames proc / skip / tracked / lost | loops / proximity / refused | keyframes map (made) | frame ms max | RSS MiB | CPU % | log MB (MB/s) |"
+        "| t (s) | SLAM err mean / max (m) | fused (map) err mean / max (m) | odom jump max (mm) | visual Hz | age p50 / max (ms) | visual refused (too old) | frames proc / skip / tracked / lost | loops / proximity / refused | keyframes map (made) | frame ms max | RSS MiB | CPU % | log MB (MB/s) |"
     )?;
     writeln!(
         out,
@@ -402,11 +408,21 @@ fn watch(
         while let Some(m) = odom_sub.recv_sample()? {
             let t = m.t_host_ns as i64;
             let p = Vector3::from(m.position_m);
-            // Continuity of odom_combined: its largest step between two outputs.
-            if let Some((_, q)) = last_odom {
-                odom_step_max = odom_step_max.max((p - q).norm());
+            let pose = viwod::slam_thread::odom_pose(&m);
+            let v = pose.rotation * Vector3::from(m.linear_m_s);
+            // Continuity of odom_combined: its largest jump between two consecutive
+            // outputs, the step less the motion its velocity gives over their interval
+            // (a step across outputs this reader missed would count the motion).
+            if let Some((seq, tq, q, vq)) = last_odom {
+                if m.seq == seq + 1 {
+                    let dt = (t - tq) as f64 * 1e-9;
+                    let jump = (p - q) - 0.5 * (v + vq) * dt;
+                    odom_step_max = odom_step_max.max(jump.norm());
+                } else if m.seq > seq {
+                    odom_missed += m.seq - seq - 1;
+                }
             }
-            last_odom = Some((t, p));
+            last_odom = Some((m.seq, t, p, v));
             // 20 Hz is plenty for the error.
             if t - last_odom_t < 50_000_000 {
                 continue;
@@ -426,6 +442,8 @@ fn watch(
         }
         while let Some(m) = status_sub.recv_sample()? {
             frame_ms_max = frame_ms_max.max(m.frame_ms_max);
+            loop_gaps.see(now, m.loops_accepted);
+            link_gaps.see(now, m.loops_accepted + m.proximity_accepted);
             status = Some(*m);
         }
         while let Some(m) = fusion_sub.recv_sample()? {
@@ -489,8 +507,7 @@ fn watch(
                 tracked: st.tracked - s0.tracked.min(st.tracked),
                 lost: st.lost - s0.lost.min(st.lost),
                 loops: st.loops_accepted - s0.loops_accepted.min(st.loops_accepted),
-                proximity: st.proximity_accepted
-                    - s0.proximity_accepted.min(st.proximity_accepted),
+                proximity: st.proximity_accepted - s0.proximity_accepted.min(st.proximity_accepted),
                 refused_links: st.links_refused - s0.links_refused.min(st.links_refused),
                 keyframes: st.graph_nodes,
                 keyframes_made: st.keyframes - s0.keyframes.min(st.keyframes),
@@ -567,6 +584,25 @@ fn watch(
         }
         std::thread::sleep(Duration::from_millis(20));
     }
+    let now = clock.now_ns() as i64;
+    writeln!(
+        out,
+        "odom_combined outputs missed by this reader (not counted in the jumps): {odom_missed}"
+    )?;
+    for (what, g) in [
+        ("loops", &loop_gaps),
+        ("loops or proximity links", &link_gaps),
+    ] {
+        match g.first {
+            Some(first) => writeln!(
+                out,
+                "accepted {what}: the first at {:.0} s, then at most {:.0} s without one (the run's end included)",
+                (first - start) as f64 * 1e-9,
+                g.longest_gap(now) as f64 * 1e-9
+            )?,
+            None => writeln!(out, "accepted {what}: none")?,
+        }
+    }
     if truth.t.is_empty() && rows.iter().all(|r| r.slam_mean.is_nan()) {
         writeln!(out, "no simulator truth on the bus: errors not computed")?;
     } else if cam_mount.is_none() {
@@ -592,12 +628,40 @@ fn watch(
     Ok(ok)
 }
 
+/// When a cumulative count of accepted links grew: the longest time without one after
+/// the first (every lap after the first closes a loop when it is shorter than a lap).
+#[derive(Debug, Default)]
+struct LinkGaps {
+    count: u64,
+    first: Option<i64>,
+    last: Option<i64>,
+    max_gap: i64,
+}
+
+impl LinkGaps {
+    fn see(&mut self, now: i64, count: u64) {
+        if count <= self.count {
+            return;
+        }
+        self.count = count;
+        if let Some(t) = self.last {
+            self.max_gap = self.max_gap.max(now - t);
+        }
+        self.first.get_or_insert(now);
+        self.last = Some(now);
+    }
+
+    fn longest_gap(&self, end: i64) -> i64 {
+        self.last.map_or(0, |t| self.max_gap.max(end - t))
+    }
+}
+
 fn write_csv(path: &Path, rows: &[Row]) -> Result<()> {
     let mut f =
         std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
     writeln!(
         f,
-        "t0_s,t1_s,slam_err_mean_m,slam_err_max_m,fused_err_mean_m,fused_err_max_m,odom_step_max_mm,visual_hz,age_p50_ms,age_max_ms,visual_refused,visual_too_old,processed,skipped,tracked,lost,loops,proximity,links_refused,keyframes,keyframes_made,frame_ms_max,rss_mib,cpu_pct,log_mb"
+        "t0_s,t1_s,slam_err_mean_m,slam_err_max_m,fused_err_mean_m,fused_err_max_m,odom_jump_max_mm,visual_hz,age_p50_ms,age_max_ms,visual_refused,visual_too_old,processed,skipped,tracked,lost,loops,proximity,links_refused,keyframes,keyframes_made,frame_ms_max,rss_mib,cpu_pct,log_mb"
     )?;
     for r in rows {
         writeln!(

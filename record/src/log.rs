@@ -456,7 +456,12 @@ impl LogWriter {
         };
         let f = File::create(&path).map_err(|e| err(format!("cannot create: {e}")))?;
         let sync = f.try_clone().map_err(|e| err(e.to_string()))?;
+        // JPEG and PNG images are compressed already: chunk compression would spend a
+        // core for about nothing (raw images it does shrink).
+        let images_compressed =
+            class == LogClass::Camera && self.cfg.camera_format == CameraFormat::Compressed;
         let compression = match self.cfg.compression {
+            _ if images_compressed => None,
             Compression::Zstd => Some(mcap::Compression::Zstd),
             Compression::Lz4 => Some(mcap::Compression::Lz4),
             Compression::None => None,
@@ -465,6 +470,11 @@ impl LogWriter {
             .profile("ros2")
             .library(concat!("viwo ", env!("CARGO_PKG_VERSION")))
             .compression(compression)
+            // Compression in the recorder's own thread. The crate's default, one zstd worker
+            // per core, took both cores from the SLAM and held about 10 MB of context per
+            // worker, allocated again with every file (measured with heaptrack: 103 MB at
+            // the peak; the daemon's RSS grew with each file the heap did not give back).
+            .compression_threads(0)
             .chunk_size(Some(self.cfg.chunk_size_kib * 1024))
             .create(BufWriter::with_capacity(1 << 20, f))
             .map_err(|e| err(e.to_string()))?;

@@ -52,6 +52,13 @@ pub struct MemoryConfig {
     pub merge_distance_m: f64,
     /// Graph reduction's angle, deg (default 10).
     pub merge_angle_deg: f64,
+    /// Without `map_db`, long-term memory is a database in RAM; above this many MiB of
+    /// keyframe data there, the least rehearsed, oldest keyframes in it are forgotten:
+    /// their features and words go (no longer loop candidates), a quarter of their
+    /// cloud stays with their pose and edges, so the graph and the maps keep them
+    /// (default 512, about 4700 keyframes of the default camera: 0.11 MB each; 0 = no
+    /// cap). With `map_db` the long-term memory is on disk and not capped.
+    pub max_ltm_mib: f64,
 }
 
 impl Default for MemoryConfig {
@@ -65,6 +72,7 @@ impl Default for MemoryConfig {
             reduce_graph: true,
             merge_distance_m: 0.2,
             merge_angle_deg: 10.0,
+            max_ltm_mib: 512.0,
         }
     }
 }
@@ -230,13 +238,18 @@ impl SlamConfig {
             );
         }
         let m = &self.memory;
-        if !(m.merge_distance_m.is_finite() && m.merge_distance_m >= 0.0 && m.merge_distance_m <= 2.0)
+        if !(m.merge_distance_m.is_finite()
+            && m.merge_distance_m >= 0.0
+            && m.merge_distance_m <= 2.0)
         {
             bad("memory.merge_distance_m", "must be in [0, 2] m");
         }
         if !(m.merge_angle_deg.is_finite() && m.merge_angle_deg >= 0.0 && m.merge_angle_deg <= 90.0)
         {
             bad("memory.merge_angle_deg", "must be in [0, 90] deg");
+        }
+        if !(m.max_ltm_mib.is_finite() && m.max_ltm_mib >= 0.0) {
+            bad("memory.max_ltm_mib", "must be ≥ 0 MiB (0 = no cap)");
         }
         if !(l.revisit_interval_s.is_finite() && l.revisit_interval_s >= 0.0) {
             bad(

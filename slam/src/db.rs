@@ -485,6 +485,29 @@ impl MapDb {
         tx.commit().map_err(e)
     }
 
+    /// Bytes of node data stored (the features, words and clouds of long-term memory).
+    pub fn data_bytes(&self) -> Result<u64, SlamError> {
+        self.conn
+            .query_row(
+                "SELECT COALESCE(SUM(LENGTH(data)), 0) FROM nodes",
+                [],
+                |r| r.get::<_, i64>(0),
+            )
+            .map(|v| v.max(0) as u64)
+            .map_err(|e| self.err(e))
+    }
+
+    /// Replaces a stored node's data (nothing if the node is not stored).
+    pub fn replace_data(&self, id: u64, data: &NodeData) -> Result<(), SlamError> {
+        self.conn
+            .execute(
+                "UPDATE nodes SET data = ?2 WHERE id = ?1",
+                params![id as i64, data.to_bytes()],
+            )
+            .map(|_| ())
+            .map_err(|e| self.err(e))
+    }
+
     /// Whether a node has its data stored.
     pub fn has_data(&self, id: u64) -> Result<bool, SlamError> {
         self.conn

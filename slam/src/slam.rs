@@ -145,6 +145,8 @@ pub struct SlamStats {
     pub keyframes: u64,
     /// Keyframes merged into an older one by graph reduction (`memory.reduce_graph`).
     pub keyframes_merged: u64,
+    /// Keyframes of the in-memory long-term memory forgotten over `memory.max_ltm_mib`.
+    pub forgotten: u64,
     /// Revisit frames made keyframes only to be checked for loops
     /// (`loop_closure.revisit_interval_s`).
     pub revisit_checks: u64,
@@ -242,6 +244,8 @@ pub struct Slam {
     last_kf: Option<u64>,
     /// Time of the newest keyframe made (merged or not), ns.
     last_kf_t_ns: Option<i64>,
+    /// Keyframes whose features the in-memory long-term memory forgot.
+    forgotten: HashSet<u64>,
     kf_ref_inliers: usize,
     /// On a revisit, the local map was rebuilt around the pose to load the keyframes
     /// ahead before a new keyframe is made.
@@ -364,6 +368,7 @@ impl Slam {
             last_tracked: None,
             last_kf: None,
             last_kf_t_ns: None,
+            forgotten: HashSet::new(),
             kf_ref_inliers: 0,
             revisit_rebuilt: false,
             tracked_on_old: false,
@@ -1304,7 +1309,7 @@ impl Slam {
             }
             if e.to == k {
                 e.to = j;
-                e.t = e.t * t_k_j;
+                e.t *= t_k_j;
             }
             if e.from != e.to {
                 moved.push(e);
@@ -1713,6 +1718,9 @@ impl Slam {
         if n.data.is_some() {
             return Ok(true);
         }
+        if self.forgotten.contains(&id) {
+            return Ok(false);
+        }
         let Some(d) = self.db.node_data(id)? else {
             return Ok(false);
         };
@@ -1758,6 +1766,46 @@ impl Slam {
         let excess = wm.len().saturating_sub(mem.max_wm_nodes).max(1);
         for (_, id) in cands.into_iter().take(excess.max(mem.transfer_batch)) {
             self.transfer_to_ltm(id)?;
+        }
+        self.forget_over_cap()
+    }
+
+    /// Bounds the in-memory long-term memory (no `map_db`) by `memory.max_ltm_mib`: over
+    /// it, the least rehearsed, oldest keyframes there lose their features and words and
+    /// three quarters of their cloud, down to 90 % of the cap.
+    fn forget_over_cap(&mut self) -> Result<(), SlamError> {
+        let cap_mib = self.cfg.memory.max_ltm_mib;
+        if self.cfg.map_db.is_some() || cap_mib <= 0.0 {
+            return Ok(());
+        }
+        let cap = (cap_mib * 1024.0 * 1024.0) as u64;
+        let mut bytes = self.db.data_bytes()?;
+        if bytes <= cap {
+            return Ok(());
+        }
+        let mut cands: Vec<(u32, u64)> = self
+            .nodes
+            .iter()
+            .filter(|(id, n)| n.data.is_none() && !self.forgotten.contains(id))
+            .map(|(id, n)| (n.weight, *id))
+            .collect();
+        cands.sort_unstable();
+        for (_, id) in cands {
+            if bytes <= cap / 10 * 9 {
+                break;
+            }
+            self.forgotten.insert(id);
+            let Some(d) = self.db.node_data(id)? else {
+                continue;
+            };
+            let kept = NodeData {
+                cloud: d.cloud.iter().step_by(4).copied().collect(),
+                ..NodeData::default()
+            };
+            let freed = d.to_bytes().len().saturating_sub(kept.to_bytes().len());
+            self.db.replace_data(id, &kept)?;
+            bytes = bytes.saturating_sub(freed as u64);
+            self.stats.forgotten += 1;
         }
         Ok(())
     }
@@ -1952,5 +2000,194 @@ impl Slam {
             &self.cfg.grid,
             c.iter().map(|(p, v)| (*p, v.as_slice())),
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::features::Keypoint;
+
+    fn slam(cfg: SlamConfig) -> Slam {
+        Slam::new(cfg, Intrinsics::d435_640x480(), Isometry3::identity(), None).unwrap()
+    }
+
+    fn at(x: f64, yaw_deg: f64) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::new(x, 0.0, 0.0),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians()),
+        )
+    }
+
+    fn data(n: usize) -> NodeData {
+        NodeData {
+            keypoints: vec![
+                Keypoint {
+                    x: 1.0,
+                    y: 2.0,
+                    score: 3.0
+                };
+                n
+            ],
+            descriptors: vec![[1, 2, 3, 4]; n],
+            depth_m: vec![1.5; n],
+            bow: (0..n as u32).map(|w| (w, 0.1)).collect(),
+            cloud: (0..4 * n)
+                .map(|i| CloudPoint {
+                    p: [i as f32, 0.0, 1.0],
+                    rgb: [1, 2, 3],
+                })
+                .collect(),
+        }
+    }
+
+    /// A node at `pose` with its data in working memory.
+    fn node(s: &mut Slam, id: u64, pose: Isometry3<f64>) {
+        s.graph.poses.insert(id, pose);
+        s.nodes.insert(
+            id,
+            Node {
+                t_ns: id as i64,
+                weight: 1,
+                data: Some(Arc::new(data(50))),
+                from_map: false,
+            },
+        );
+        s.next_id = s.next_id.max(id + 1);
+    }
+
+    fn edge(s: &mut Slam, from: u64, to: u64, kind: EdgeKind) {
+        let t = s.graph.poses[&from].inverse() * s.graph.poses[&to];
+        s.graph.edges.push(Edge {
+            from,
+            to,
+            t,
+            info: Matrix6::identity(),
+            kind,
+        });
+    }
+
+    #[test]
+    fn a_redundant_keyframe_merges_into_the_old_one_and_keeps_the_graph_consistent() {
+        let mut s = slam(SlamConfig::default());
+        // An old lap: 0 → 1 → 2 → 3; then, laps later, keyframe 40 next to 2 (made from
+        // 30, itself next to 1), with a loop edge to 3.
+        for (id, x) in [(0, 0.0), (1, 0.25), (2, 0.5), (3, 0.75)] {
+            node(&mut s, id, at(x, 0.0));
+        }
+        node(&mut s, 30, at(0.26, 1.0));
+        node(&mut s, 40, at(0.52, 2.0));
+        for (a, b) in [(0, 1), (1, 2), (2, 3), (1, 30)] {
+            edge(&mut s, a, b, EdgeKind::Neighbor);
+        }
+        edge(&mut s, 30, 40, EdgeKind::Neighbor);
+        edge(&mut s, 3, 40, EdgeKind::Loop);
+        edge(&mut s, 2, 40, EdgeKind::Proximity);
+        s.last_kf = Some(40);
+        s.graph.fixed.insert(0);
+        let d = SlamConfig::default().memory;
+        // Too far from every node it is linked to: stays.
+        assert_eq!(s.redundant_with(40, &[], 0.01, 10.0), None);
+        // Not linked to 2 by tracking: still found through the proximity edge; 30 is in
+        // the short-term memory of 40.
+        assert_eq!(
+            s.redundant_with(40, &[30], d.merge_distance_m, d.merge_angle_deg),
+            Some(2)
+        );
+        let before: Vec<(u64, Isometry3<f64>)> = s
+            .graph
+            .poses
+            .iter()
+            .filter(|(id, _)| **id != 40)
+            .map(|(id, p)| (*id, *p))
+            .collect();
+        s.merge_into(40, 2);
+        assert!(!s.nodes.contains_key(&40) && !s.graph.poses.contains_key(&40));
+        assert_eq!(s.last_kf, Some(2));
+        assert_eq!(s.nodes[&2].weight, 3);
+        assert_eq!(s.stats.keyframes_merged, 1);
+        // No edge names the merged node, none joins a node to itself, each pair once.
+        let mut pairs = std::collections::BTreeSet::new();
+        for e in &s.graph.edges {
+            assert!(e.from != 40 && e.to != 40 && e.from != e.to, "{e:?}");
+            assert!(pairs.insert((e.from.min(e.to), e.from.max(e.to))), "{e:?}");
+        }
+        // 30 → 40 became 30 → 2, 3 → 40 became the existing pair 2–3 (dropped),
+        // 2 → 40 a self-edge (dropped).
+        assert_eq!(s.graph.edges.len(), 5);
+        let e = s
+            .graph
+            .edges
+            .iter()
+            .find(|e| e.from == 30 && e.to == 2)
+            .unwrap();
+        // Every re-expressed edge agrees with the poses: an optimization starts at zero
+        // error and nothing moves.
+        for e in &s.graph.edges {
+            let pred = s.graph.poses[&e.from].inverse() * s.graph.poses[&e.to];
+            let r = pred.inverse() * e.t;
+            assert!(r.translation.vector.norm() < 1e-9 && r.rotation.angle() < 1e-9);
+        }
+        assert!(e.kind == EdgeKind::Neighbor);
+        let rep = s.graph.optimize_and_reject(&s.cfg.graph);
+        assert!(rep.rejected.is_empty());
+        for (id, p) in before {
+            let q = s.graph.poses[&id];
+            assert!(
+                (q.translation.vector - p.translation.vector).norm() < 1e-6,
+                "{id}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_in_memory_long_term_memory_forgets_its_least_rehearsed_keyframes_over_its_cap() {
+        let mut cfg = SlamConfig::default();
+        // 0.22 MiB a keyframe of 2000 points: ten are over the cap of 1 MiB.
+        cfg.memory.max_ltm_mib = 1.0;
+        let mut s = slam(cfg);
+        for id in 0..10 {
+            node(&mut s, id, at(id as f64, 0.0));
+            s.nodes.get_mut(&id).unwrap().data = Some(Arc::new(data(2000)));
+            s.nodes.get_mut(&id).unwrap().weight = if id == 2 { 100 } else { 1 };
+        }
+        let per = data(2000).to_bytes().len() as u64;
+        assert_eq!(per, 12 + 2000 * (16 + 32 + 8) + 8000 * 15);
+        for id in 0..10 {
+            s.transfer_to_ltm(id).unwrap();
+        }
+        assert_eq!(s.db.data_bytes().unwrap(), 10 * per);
+        s.forget_over_cap().unwrap();
+        let cap = 1024 * 1024;
+        let after = s.db.data_bytes().unwrap();
+        assert!(after <= cap / 10 * 9, "{after}");
+        // The oldest of the least rehearsed go first; the rehearsed one stays whole.
+        assert!(s.forgotten.contains(&0) && s.forgotten.contains(&1));
+        assert!(!s.forgotten.contains(&2) && !s.forgotten.contains(&9));
+        assert_eq!(s.stats.forgotten, s.forgotten.len() as u64);
+        // A forgotten keyframe keeps a quarter of its cloud and its pose, and is never
+        // brought back to working memory.
+        let d = s.db.node_data(0).unwrap().unwrap();
+        assert!(d.keypoints.is_empty() && d.bow.is_empty());
+        assert_eq!(d.cloud.len(), 2000);
+        assert!(!s.load_node(0).unwrap());
+        assert!(s.load_node(2).unwrap());
+        assert!(s.graph.poses.contains_key(&0));
+        // With a map file the long-term memory is on disk: no cap.
+        let dir = std::env::temp_dir().join(format!("viwo-slam-ltm-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut cfg = SlamConfig::default();
+        cfg.memory.max_ltm_mib = 1.0;
+        cfg.map_db = Some(dir.join("map.db"));
+        let mut s = slam(cfg);
+        for id in 0..5 {
+            node(&mut s, id, at(id as f64, 0.0));
+            s.nodes.get_mut(&id).unwrap().data = Some(Arc::new(data(2000)));
+            s.transfer_to_ltm(id).unwrap();
+        }
+        s.forget_over_cap().unwrap();
+        assert!(s.forgotten.is_empty());
+        drop(s);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
