@@ -1,13 +1,13 @@
 #!/usr/bin/env python3
 """The endurance verdict of a `viwo soak` run (issue bounds), from its soak.csv.
 
-    python3 scripts/soak_verdict.py OUT_DIR/soak.csv [--lap-s 65.3]
+    python3 scripts/soak_verdict.py OUT_DIR/soak.csv
 
 Per row (a minute): SLAM error mean <= 0.05 m and max <= 0.15 m, fused mean <= 0.10 m,
 visual poses >= 15 Hz, >= 99 % of processed frames tracked, no visual pose refused as
-too old; the RSS at the end <= 1.1 x the RSS at 10 min; the log <= 8 MB/s; and, with
---lap-s, loops (appearance or proximity) accepted in every window of one lap after
-the first. Prints each check and exits 1 if one fails.
+too old; the RSS at the end <= 1.1 x the RSS at 10 min; the log <= 8 MB/s. Prints each
+check and exits 1 if one fails. (Loops in every lap: `viwo soak` prints the longest time
+without an accepted loop at its end; shorter than a lap means every lap closed one.)
 """
 import csv
 import sys
@@ -17,11 +17,6 @@ def main():
     args = sys.argv[1:]
     if not args:
         sys.exit(__doc__)
-    lap_s = None
-    if "--lap-s" in args:
-        i = args.index("--lap-s")
-        lap_s = float(args[i + 1])
-        del args[i : i + 2]
     rows = list(csv.DictReader(open(args[0])))
     f = lambda r, k: float(r[k])
     checks = []
@@ -49,25 +44,9 @@ def main():
         f"{f(r10, 'rss_mib'):.1f} MiB at {f(r10, 't1_s'):.0f} s -> {f(rend, 'rss_mib'):.1f} MiB at {f(rend, 't1_s'):.0f} s ({ratio:.3f} x)",
     )
     span = f(rows[-1], "t1_s") - f(rows[0], "t0_s")
-    mbs = (f(rows[-1], "log_mb") - 0.0) / span if span > 0 else 0.0
     if any(f(r, "log_mb") > 0 for r in rows):
         peak = max(f(r, "log_mb") for r in rows)
         check("log <= 8 MB/s", peak / span <= 8.0, f"{peak:.0f} MB at most over {span:.0f} s")
-    if lap_s:
-        # A window of one lap, sliding by rows: each must hold an accepted link.
-        t_end = f(rows[-1], "t1_s")
-        bad = []
-        t = lap_s
-        while t + lap_s <= t_end + 1e-6:
-            n = sum(
-                int(r["loops"]) + int(r.get("proximity", 0) or 0)
-                for r in rows
-                if f(r, "t0_s") >= t - 1e-6 and f(r, "t1_s") <= t + lap_s + f(r, "t1_s") - f(r, "t0_s")
-            )
-            if n == 0:
-                bad.append(t)
-            t += lap_s
-        check("every lap after the first closes a loop", not bad, f"laps without: {bad}" if bad else "all laps")
     sys.exit(0 if all(checks) else 1)
 
 
