@@ -45,8 +45,15 @@ def main():
     )
     span = f(rows[-1], "t1_s") - f(rows[0], "t0_s")
     if any(f(r, "log_mb") > 0 for r in rows):
-        peak = max(f(r, "log_mb") for r in rows)
-        check("log <= 8 MB/s", peak / span <= 8.0, f"{peak:.0f} MB at most over {span:.0f} s")
+        # Per row: the directory's growth over the row (a row that deleted old files
+        # shrinks it and says nothing of the rate).
+        prev, rates = 0.0, []
+        for r in rows:
+            dt = f(r, "t1_s") - f(r, "t0_s")
+            if dt > 0 and f(r, "log_mb") >= prev:
+                rates.append((f(r, "log_mb") - prev) / dt)
+            prev = f(r, "log_mb")
+        check("log <= 8 MB/s", max(rates) <= 8.0, f"at most {max(rates):.2f} MB/s in a row")
     sys.exit(0 if all(checks) else 1)
 
 
