@@ -783,7 +783,8 @@ pub struct Odometry {
     pub pose_covariance: [f64; 36],
     /// Twist covariance, row-major 6×6.
     pub twist_covariance: [f64; 36],
-    /// Bit 0: wheels slipping; bit 1: anchored to the visual map; bit 2: initialized.
+    /// Bit 0: wheels slipping; bit 1: anchored to the visual map; bit 2: initialized;
+    /// bit 3: refusing the visual poses.
     pub flags: u32,
     /// Explicit padding.
     pub reserved: u32,
@@ -796,6 +797,9 @@ impl Odometry {
     pub const ANCHORED: u32 = 2;
     /// Flag: the filter is initialized (set on every output it publishes).
     pub const INITIALIZED: u32 = 4;
+    /// Flag: the filter has gated the last few visual poses in a row (the SLAM re-sets
+    /// map→odom from its next tracked pose).
+    pub const REFUSING_VISUAL: u32 = 8;
 }
 
 impl Default for Odometry {

@@ -72,6 +72,9 @@ pub fn odometry_msg(o: &viwo_fusion::Output, seq: u64) -> Odometry {
     if o.anchored {
         flags |= Odometry::ANCHORED;
     }
+    if o.refusing_visual {
+        flags |= Odometry::REFUSING_VISUAL;
+    }
     Odometry {
         seq,
         t_host_ns: o.t_ns.max(0) as u64,

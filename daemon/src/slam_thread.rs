@@ -161,6 +161,7 @@ pub struct SlamThread {
     status: Publisher<SlamStatus>,
     clock: Arc<dyn Clock>,
     odom_buf: VecDeque<(i64, OdomGuess)>,
+    filter_refusing: bool,
     last_frame_ns: Option<u64>,
     last_status: Option<TrackingStatus>,
     counts: SlamThreadCounts,
@@ -217,6 +218,7 @@ impl SlamThread {
             status: bus.publisher()?,
             clock,
             odom_buf: VecDeque::new(),
+            filter_refusing: false,
             last_frame_ns: None,
             last_status: None,
             counts: SlamThreadCounts::default(),
@@ -243,6 +245,9 @@ impl SlamThread {
             if self.odom_buf.back().is_some_and(|(tb, _)| *tb >= t) {
                 continue;
             }
+            // The newest output says whether the filter refuses the camera now (the
+            // guess at the image time is older than its answer to the last poses).
+            self.filter_refusing = o.flags & Odometry::REFUSING_VISUAL != 0;
             self.odom_buf.push_back((t, odom_guess(&o)));
         }
         if let Some(&(newest, _)) = self.odom_buf.back() {
@@ -314,6 +319,7 @@ impl SlamThread {
             rgb: frame.rgb(),
             depth: frame.depth(),
         };
+        slam.set_filter_refusing(self.filter_refusing);
         let r = slam.process_frame_guess(&view, odom.as_ref())?;
         self.counts.processed += 1;
         if self.last_status != Some(r.status) {

@@ -440,9 +440,19 @@ pub struct VisualConfig {
     /// place, the heading 2° off, 137 of 477 visual poses gated, 8 % of frames lost).
     pub map_tilt_sigma_deg: f64,
     /// Absolute mode: after this many consecutive gated poses the filter re-anchors to
-    /// the map (default 3; 0 = never). Single-frame outliers are independent, so three in
-    /// a row mean the filter (or the frame it anchored on) is wrong, not the poses.
+    /// the map (default 5; 0 = never). Single-frame outliers are independent, so several
+    /// in a row mean the filter (or the frame it anchored on) is wrong, not the poses. A
+    /// re-anchor moves the odometry (a step in `odom_combined`), so it comes after
+    /// `refusing_after_rejections`, which lets the SLAM move map→odom first (REP-105).
     pub reanchor_after_rejections: u32,
+    /// Absolute mode: after this many consecutive gated poses the output says the filter
+    /// is refusing the camera (`Output::refusing_visual`, the bus odometry's
+    /// `REFUSING_VISUAL` flag), and the SLAM re-sets map→odom from its next tracked pose,
+    /// so that the poses agree with the odometry again without a step in it (default 2;
+    /// 0 = never). At the first return of the default loop, three poses gated in the
+    /// minute of the first loop closures came with a 27.9 mm step in `odom_combined`
+    /// (a 10-minute soak of `viwod --sim`) when the filter re-anchored after three.
+    pub refusing_after_rejections: u32,
     /// Relative mode: after this many consecutive gated deltas the chain restarts at the
     /// next frame (default 3).
     pub restart_chain_after_rejections: u32,
@@ -461,7 +471,8 @@ impl Default for VisualConfig {
             max_delta_gap_s: 0.3,
             anchor_inflation: 2.0,
             map_tilt_sigma_deg: 0.5,
-            reanchor_after_rejections: 3,
+            reanchor_after_rejections: 5,
+            refusing_after_rejections: 2,
             restart_chain_after_rejections: 3,
         }
     }

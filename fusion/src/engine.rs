@@ -1184,6 +1184,10 @@ impl Fusion {
             twist_covariance: twist_cov,
             slipping: self.cur.aux.slip.active,
             anchored: self.cur.aux.anchored,
+            refusing_visual: {
+                let n = self.par.cfg.visual.refusing_after_rejections;
+                n > 0 && self.cur.aux.pose_rejections_in_row >= n
+            },
         }
     }
 

@@ -373,6 +373,9 @@ pub struct Output {
     /// Absolute visual mode: the world frame has been anchored to the visual map (before
     /// the first visual pose it is the start pose, and it jumps at anchoring).
     pub anchored: bool,
+    /// Absolute visual mode: the last `visual.refusing_after_rejections` visual poses
+    /// were all gated (the SLAM's map→odom disagrees with the odometry).
+    pub refusing_visual: bool,
 }
 
 impl Output {

@@ -363,6 +363,7 @@ pub fn run(
         };
         // Whether the guess may gate the camera: the filter's newest state (at most one
         // IMU period after the image) decides, by the rule the daemon uses too.
+        slam.set_filter_refusing(f.output().is_some_and(|o| o.refusing_visual));
         let guess = odom.map(|pose| match f.output() {
             Some(o) => OdomGuess::from_filter(pose, o.anchored, &o.pose_covariance),
             None => OdomGuess { pose, prior: false },

@@ -145,6 +145,9 @@ pub struct SlamStats {
     pub keyframes: u64,
     /// Keyframes merged into an older one by graph reduction (`memory.reduce_graph`).
     pub keyframes_merged: u64,
+    /// Tracked frames whose pose re-set map→odom because the filter was refusing the
+    /// camera's poses ([`Slam::set_filter_refusing`]).
+    pub refusal_resyncs: u64,
     /// Keyframes of the in-memory long-term memory forgotten over `memory.max_ltm_mib`.
     pub forgotten: u64,
     /// Revisit frames made keyframes only to be checked for loops
@@ -246,6 +249,10 @@ pub struct Slam {
     last_kf_t_ns: Option<i64>,
     /// Keyframes whose features the in-memory long-term memory forgot.
     forgotten: HashSet<u64>,
+    /// The filter gates the visual poses in a row ([`Slam::set_filter_refusing`]).
+    filter_refusing: bool,
+    /// Image time of the last re-set of map→odom for the filter's refusals, ns.
+    last_refusal_resync_ns: Option<i64>,
     kf_ref_inliers: usize,
     /// On a revisit, the local map was rebuilt around the pose to load the keyframes
     /// ahead before a new keyframe is made.
@@ -291,6 +298,9 @@ const MAP_ODOM_RESYNC_DEG: f64 = 20.0;
 const MAP_ODOM_SNAP_M: f64 = 0.015;
 /// … and deg.
 const MAP_ODOM_SNAP_DEG: f64 = 0.75;
+
+/// The filter's refusals re-set `T_map_odom` at most this often, ns.
+const REFUSAL_RESYNC_NS: i64 = 200_000_000;
 
 /// The prior gate never widens beyond this, m …
 const PRIOR_GATE_MAX_M: f64 = 0.5;
@@ -369,6 +379,8 @@ impl Slam {
             last_kf: None,
             last_kf_t_ns: None,
             forgotten: HashSet::new(),
+            filter_refusing: false,
+            last_refusal_resync_ns: None,
             kf_ref_inliers: 0,
             revisit_rebuilt: false,
             tracked_on_old: false,
@@ -501,6 +513,17 @@ impl Slam {
         self.t_map_odom
     }
 
+    /// Whether the filter is refusing the visual poses (it gated the last few in a row:
+    /// its odometry, moved by `T_map_odom`, disagrees with the map). The next tracked
+    /// frame then re-sets `T_map_odom` from its pose, as a loop closure does, so that the
+    /// poses agree with the odometry again and the odometry needs no step (REP-105);
+    /// otherwise the filter re-anchors and `odom_combined` steps. At most once per
+    /// `REFUSAL_RESYNC_NS`: the filter's answer to the re-set poses comes a frame or
+    /// two later.
+    pub fn set_filter_refusing(&mut self, refusing: bool) {
+        self.filter_refusing = refusing;
+    }
+
     /// The pose graph.
     pub fn graph(&self) -> &PoseGraph {
         &self.graph
@@ -629,6 +652,16 @@ impl Slam {
                 {
                     res.jumped = true;
                     self.stats.revisit_snaps += 1;
+                }
+                if self.filter_refusing
+                    && !res.jumped
+                    && self
+                        .last_refusal_resync_ns
+                        .is_none_or(|t| view.t_ns - t >= REFUSAL_RESYNC_NS)
+                {
+                    res.jumped = true;
+                    self.last_refusal_resync_ns = Some(view.t_ns);
+                    self.stats.refusal_resyncs += 1;
                 }
                 if res.jumped
                     || d.translation.vector.norm() > MAP_ODOM_RESYNC_M
