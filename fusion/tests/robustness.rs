@@ -126,6 +126,48 @@ fn non_finite_and_out_of_range_samples_are_rejected_and_counted() {
     assert!(h.counts.visual_pose.accepted as usize > n_vis - 40);
 }
 
+/// A map that moved under the filter (every visual pose from 8 s on 0.3 m off): after
+/// `refusing_after_rejections` gated poses in a row the output says the filter refuses the
+/// camera (the SLAM then re-sets map→odom); the filter re-anchors only after
+/// `reanchor_after_rejections`. With the flag off it is never raised.
+#[test]
+fn gated_poses_in_a_row_raise_refusing_visual_before_the_filter_re_anchors() {
+    let mut d = data(2);
+    let t_shift = d.visual[0].t_ns + 8_000_000_000;
+    for v in &mut d.visual {
+        if v.t_ns >= t_shift {
+            v.pose.translation.vector.x += 0.3;
+        }
+    }
+    let run = |cfg: &FusionConfig| {
+        let mut f = Fusion::new(cfg).unwrap();
+        let mut before = 0usize;
+        let mut after = 0usize;
+        feed(&mut f, &d, |o| {
+            assert_finite(o);
+            if o.refusing_visual {
+                if o.t_ns < t_shift {
+                    before += 1;
+                } else {
+                    after += 1;
+                }
+            }
+        });
+        f.finish();
+        (before, after, f.health().counts.visual_pose.rejected_gate)
+    };
+    let cfg = FusionConfig::default();
+    assert_eq!(cfg.visual.refusing_after_rejections, 2);
+    assert!(cfg.visual.reanchor_after_rejections > cfg.visual.refusing_after_rejections);
+    let (before, after, gated) = run(&cfg);
+    assert_eq!(before, 0, "refusing before the map moved");
+    assert!(after > 0 && gated >= 2, "never refusing: {gated} gated");
+    let mut off = FusionConfig::default();
+    off.visual.refusing_after_rejections = 0;
+    let (before, after, gated) = run(&off);
+    assert_eq!((before, after), (0, 0), "{gated} gated");
+}
+
 #[test]
 fn stamps_beyond_the_history_are_rejected() {
     let d = data(2);
