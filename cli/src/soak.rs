@@ -47,7 +47,8 @@ pub struct SoakArgs {
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// The simulator's trajectory (a scripted run or a TUM file; written as `[sim]
-    /// trajectory` into a config in --out when no --config is given).
+    /// trajectory` into a config in --out when no --config is given, with `repeat =
+    /// true` for a run that comes back to its start: loop-room, twin-rooms).
     #[arg(long, value_name = "RUN")]
     pub trajectory: Option<String>,
     /// Record the field log into DIR (viwod --log-dir); its size is reported.
@@ -144,6 +145,8 @@ struct Pairs {
     /// (time ns, estimate, truth)
     v: Vec<(i64, Vector3<f64>, Vector3<f64>)>,
     align: Option<(nalgebra::Matrix3<f64>, Vector3<f64>)>,
+    /// Aligned by yaw and translation only (the first minute's path was a line).
+    yaw_only: bool,
 }
 
 impl Pairs {
@@ -167,10 +170,21 @@ impl Pairs {
             .filter(|(t, _, _)| *t < until)
             .map(|(_, e, g)| (*e, *g))
             .unzip();
-        if x.len() >= 10
-            && let Ok(u) = viwo_eval::align::umeyama(&x, &y, false)
-        {
-            self.align = Some((u.rotation, u.translation));
+        if x.len() < 10 {
+            return;
+        }
+        // A first minute on a straight line (the twin rooms) leaves SE(3) alignment
+        // without the roll about the line: both frames are gravity-aligned, so yaw and
+        // translation align it.
+        match viwo_eval::align::umeyama(&x, &y, false) {
+            Ok(u) => self.align = Some((u.rotation, u.translation)),
+            Err(viwo_eval::EvalError::DegenerateAlignment { .. }) => {
+                if let Ok(u) = viwo_eval::align::align_yaw(&x, &y) {
+                    self.align = Some((u.rotation, u.translation));
+                    self.yaw_only = true;
+                }
+            }
+            Err(_) => {}
         }
     }
 }
@@ -237,8 +251,16 @@ fn start_viwod(args: &SoakArgs, ns: &str) -> Result<Child> {
             .clone()
             .context("--trajectory without --config needs --out (the config is written there)")?;
         let path = dir.join("soak-viwod.toml");
-        std::fs::write(&path, format!("[sim]\ntrajectory = {traj:?}\n"))
-            .with_context(|| format!("writing {}", path.display()))?;
+        // A run that comes back to its start repeats for the whole soak (else it ends
+        // at rest after one pass).
+        let repeats = traj
+            .parse::<viwo_sim::runs::ScriptedRun>()
+            .is_ok_and(|r| r.path_repeating().is_some());
+        std::fs::write(
+            &path,
+            format!("[sim]\ntrajectory = {traj:?}\nrepeat = {repeats}\n"),
+        )
+        .with_context(|| format!("writing {}", path.display()))?;
         config = Some(path);
     }
     if let Some(c) = &config {
@@ -589,6 +611,13 @@ fn watch(
         out,
         "odom_combined outputs missed by this reader (not counted in the jumps): {odom_missed}"
     )?;
+    if slam.yaw_only || fused.yaw_only {
+        writeln!(
+            out,
+            "aligned by yaw and translation only: the first {:.0} s are a straight line, which SE(3) alignment cannot roll",
+            args.align
+        )?;
+    }
     for (what, g) in [
         ("loops", &loop_gaps),
         ("loops or proximity links", &link_gaps),

@@ -56,7 +56,7 @@ pub fn spawn_wheel_can(
             let port = CanPort::open(&interface).map_err(|e| device_err(e.to_string()))?;
             let model = Stm32Model::new(
                 cfg.sim.stm32.clone(),
-                cfg.sim.trajectory.motion(),
+                cfg.sim.motion(),
                 cfg.sim.seed.wrapping_add(2),
             );
             let t0 = clock.now_ns();

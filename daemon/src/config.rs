@@ -482,6 +482,9 @@ impl Config {
             );
         }
         let s = &self.sim;
+        if let Some(m) = s.repeat_problem() {
+            bad("sim.repeat", m);
+        }
         positive(&mut bad, "sim.imu.rate_hz", s.imu.rate_hz);
         positive(
             &mut bad,

@@ -425,7 +425,7 @@ fn spawn_sim_camera(
         let cam = crate::sim_camera::SimCamera::new(
             sim.camera,
             world,
-            sim.trajectory.motion(),
+            sim.motion(),
             sim.seed.wrapping_add(7),
             clock.clone(),
             t0_ns,
@@ -561,7 +561,7 @@ pub fn run(
         ),
         None => (None, None),
     };
-    let motion = cfg.sim.trajectory.motion();
+    let motion = cfg.sim.motion();
     let t0_sim_ns = sim.as_ref().map(|s| s.t0_ns).unwrap_or(0);
 
     // Before any thread starts, so that every thread's memory is locked too.

@@ -83,6 +83,41 @@ pub fn umeyama(
     })
 }
 
+/// The rotation about z and the translation that best map `x` onto `y` in the least
+/// squares (the 4-DoF alignment of gravity-aligned trajectories, rpg_trajectory_
+/// evaluation's `posyaw`). Unlike [`umeyama`] it is defined for a straight path, whose
+/// roll about its own line SE(3) alignment cannot fix. Errors if the sets differ in size,
+/// are empty, or have no horizontal extent.
+pub fn align_yaw(x: &[Vector3<f64>], y: &[Vector3<f64>]) -> Result<Umeyama, EvalError> {
+    let n = x.len();
+    if n != y.len() || n == 0 {
+        return Err(EvalError::TooFewSamples {
+            what: "yaw alignment (equal, non-zero numbers of points)",
+            needed: n.max(1),
+            got: y.len().min(n),
+        });
+    }
+    let nf = n as f64;
+    let mean_x = x.iter().sum::<Vector3<f64>>() / nf;
+    let mean_y = y.iter().sum::<Vector3<f64>>() / nf;
+    // θ maximises Σ (R_z(θ) x̃)·ỹ over the horizontal components.
+    let (mut c, mut s) = (0.0, 0.0);
+    for (xi, yi) in x.iter().zip(y) {
+        let (a, b) = (xi - mean_x, yi - mean_y);
+        c += a.x * b.x + a.y * b.y;
+        s += a.x * b.y - a.y * b.x;
+    }
+    if c.hypot(s) <= f64::EPSILON * nf {
+        return Err(EvalError::DegenerateAlignment { n });
+    }
+    let rotation = *nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), s.atan2(c)).matrix();
+    Ok(Umeyama {
+        rotation,
+        translation: mean_y - rotation * mean_x,
+        scale: 1.0,
+    })
+}
+
 /// Scales every translation by `scale` (evo's `PosePath3D.scale`).
 pub fn apply_scale(traj: &mut Trajectory, scale: f64) {
     for p in &mut traj.poses {
@@ -251,6 +286,33 @@ mod tests {
             Err(EvalError::DegenerateAlignment { .. })
         ));
         assert!(umeyama(&[], &[], false).is_err());
+    }
+
+    #[test]
+    fn yaw_alignment_recovers_a_straight_path_that_umeyama_cannot() {
+        // A line along x, moved by a yaw of 2.0 rad and a translation, with noise off the
+        // line: SE(3) alignment is degenerate (no roll about the line), yaw is not.
+        let x: Vec<_> = (0..40)
+            .map(|i| Vector3::new(0.1 * f64::from(i), 0.0, 0.0))
+            .collect();
+        let r = Rotation3::from_axis_angle(&Vector3::z_axis(), 2.0).into_inner();
+        let t = Vector3::new(3.0, -1.0, 0.2);
+        let y: Vec<_> = x.iter().map(|p| r * p + t).collect();
+        assert!(matches!(
+            umeyama(&x, &y, false),
+            Err(EvalError::DegenerateAlignment { .. })
+        ));
+        let u = align_yaw(&x, &y).unwrap();
+        assert!((u.rotation - r).abs().max() < 1e-12, "{}", u.rotation);
+        assert!((u.translation - t).abs().max() < 1e-12);
+        // On a general cloud it is the yaw part of a known rigid motion.
+        let c = cloud();
+        let yc: Vec<_> = c.iter().map(|p| r * p + t).collect();
+        let u = align_yaw(&c, &yc).unwrap();
+        assert!((u.rotation - r).abs().max() < 1e-12);
+        let same: Vec<_> = (0..5).map(|_| Vector3::new(1.0, 2.0, 3.0)).collect();
+        assert!(align_yaw(&same, &same).is_err());
+        assert!(align_yaw(&[], &[]).is_err());
     }
 
     #[test]

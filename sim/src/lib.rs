@@ -122,6 +122,10 @@ pub struct SimConfig {
     pub world: Option<world::WorldName>,
     /// The simulated D435.
     pub camera: camera::CameraSimConfig,
+    /// Repeat the scripted run forever (endurance runs: `viwo soak --trajectory`); only
+    /// runs that come back to their start (`loop-room`, `twin-rooms`; the default loop
+    /// always repeats).
+    pub repeat: bool,
 }
 
 impl Default for SimConfig {
@@ -134,11 +138,33 @@ impl Default for SimConfig {
             camera_enabled: true,
             world: None,
             camera: camera::CameraSimConfig::default(),
+            repeat: false,
         }
     }
 }
 
 impl SimConfig {
+    /// The motion: the trajectory's, repeated when `repeat` is set and the run closes
+    /// (else once, as [`Trajectory::motion`]).
+    pub fn motion(&self) -> Arc<dyn Motion> {
+        if self.repeat
+            && let Some(p) = self.trajectory.run().and_then(|r| r.path_repeating())
+        {
+            return Arc::new(p);
+        }
+        self.trajectory.motion()
+    }
+
+    /// `repeat` asked of a run that does not come back to its start.
+    pub fn repeat_problem(&self) -> Option<String> {
+        let run = self.trajectory.run()?;
+        (self.repeat && run.path_repeating().is_none()).then(|| {
+            format!(
+                "{run} ends away from its start and cannot repeat (loop-room and twin-rooms can)"
+            )
+        })
+    }
+
     /// The world the camera renders.
     pub fn world_name(&self) -> world::WorldName {
         self.world.unwrap_or(self.trajectory.world())
@@ -189,7 +215,7 @@ impl Simulation {
         imu_truth: Option<TruthSink>,
         stm32_truth: Option<TruthSink>,
     ) -> std::io::Result<Simulation> {
-        let motion = cfg.trajectory.motion();
+        let motion = cfg.motion();
         let t0_ns = clock.now_ns();
         let imu = device::spawn_device(
             Hi226Model::new(cfg.imu.clone(), motion.clone(), cfg.seed),

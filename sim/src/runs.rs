@@ -86,6 +86,23 @@ impl ScriptedRun {
             Err(e) => unreachable!("scripted run {} is valid: {e}", self.as_str()),
         }
     }
+
+    /// The motion repeated forever, for endurance runs (`[sim] repeat`): the runs that
+    /// come back to their start (the loop room; the twin rooms with a turn back to the
+    /// start heading at the end; the default loop). `None` for the S-path and the
+    /// corridor, which end elsewhere.
+    pub fn path_repeating(self) -> Option<ScriptedPath> {
+        let p = match self {
+            ScriptedRun::SPath | ScriptedRun::Corridor => return None,
+            ScriptedRun::LoopRoom => loop_room_with(true),
+            ScriptedRun::TwinRooms => twin_rooms_with(true),
+            ScriptedRun::DefaultLoop => return Some(ScriptedPath::default_loop()),
+        };
+        match p {
+            Ok(p) => Some(p),
+            Err(e) => unreachable!("scripted run {} is valid: {e}", self.as_str()),
+        }
+    }
 }
 
 impl fmt::Display for ScriptedRun {
@@ -146,6 +163,10 @@ fn s_path() -> Result<ScriptedPath, PathError> {
 /// clockwise from (−2.5, −2.5) heading +x, with a turn in place on the way (the hard case
 /// for visual odometry).
 fn loop_room() -> Result<ScriptedPath, PathError> {
+    loop_room_with(false)
+}
+
+fn loop_room_with(looping: bool) -> Result<ScriptedPath, PathError> {
     let v = 0.4;
     let q = PI / 2.0;
     ScriptedPath::new(
@@ -167,7 +188,7 @@ fn loop_room() -> Result<ScriptedPath, PathError> {
             Segment::Pause { secs: 2.0 },
         ],
         (-2.5, -2.5, 0.0),
-        false,
+        looping,
     )
 }
 
@@ -193,21 +214,27 @@ fn corridor() -> Result<ScriptedPath, PathError> {
 
 /// From room A (−7, 0) through the passage to room B (7, 0), turn, back.
 fn twin_rooms() -> Result<ScriptedPath, PathError> {
+    twin_rooms_with(false)
+}
+
+/// Repeated, the run turns back to its start heading at the end.
+fn twin_rooms_with(looping: bool) -> Result<ScriptedPath, PathError> {
     let v = 0.4;
-    ScriptedPath::new(
-        &[
-            Segment::Pause { secs: 2.0 },
-            straight(14.0, v, 0.0, 0.0),
-            Segment::Turn {
-                angle_rad: PI,
-                rate_rad_s: 0.5,
-            },
-            straight(14.0, v, 0.0, 0.0),
-            Segment::Pause { secs: 2.0 },
-        ],
-        (-7.0, 0.0, 0.0),
-        false,
-    )
+    let turn = Segment::Turn {
+        angle_rad: PI,
+        rate_rad_s: 0.5,
+    };
+    let mut segs = vec![
+        Segment::Pause { secs: 2.0 },
+        straight(14.0, v, 0.0, 0.0),
+        turn,
+        straight(14.0, v, 0.0, 0.0),
+        Segment::Pause { secs: 2.0 },
+    ];
+    if looping {
+        segs.push(turn);
+    }
+    ScriptedPath::new(&segs, (-7.0, 0.0, 0.0), looping)
 }
 
 /// The default loop repeats; a run of it lasts one period.
@@ -228,6 +255,27 @@ mod tests {
             assert!(p.period_s() > 10.0);
         }
         assert!("zigzag".parse::<ScriptedRun>().is_err());
+    }
+
+    #[test]
+    fn repeated_runs_close_and_repeat() {
+        for r in ScriptedRun::ALL {
+            let Some(p) = r.path_repeating() else {
+                assert!(matches!(r, ScriptedRun::SPath | ScriptedRun::Corridor));
+                continue;
+            };
+            let t = p.period_s();
+            for k in [0.3, 0.6] {
+                let a = p.state(k * t);
+                let b = p.state(k * t + 3.0 * t);
+                assert!(
+                    (a.x_m - b.x_m).abs() < 1e-6 && (a.y_m - b.y_m).abs() < 1e-6,
+                    "{r}: {a:?} {b:?}"
+                );
+                let dyaw = (b.yaw_rad - a.yaw_rad).rem_euclid(2.0 * PI);
+                assert!(dyaw < 1e-6 || 2.0 * PI - dyaw < 1e-6, "{r}: {dyaw}");
+            }
+        }
     }
 
     #[test]
