@@ -33,6 +33,29 @@ impl Umeyama {
     }
 }
 
+/// The number of point pairs and the means of `x` and `y`; an error naming `what` if the
+/// sets differ in size or are empty.
+fn paired_means(
+    x: &[Vector3<f64>],
+    y: &[Vector3<f64>],
+    what: &'static str,
+) -> Result<(usize, Vector3<f64>, Vector3<f64>), EvalError> {
+    let n = x.len();
+    if n != y.len() || n == 0 {
+        return Err(EvalError::TooFewSamples {
+            what,
+            needed: n.max(1),
+            got: y.len().min(n),
+        });
+    }
+    let nf = n as f64;
+    Ok((
+        n,
+        x.iter().sum::<Vector3<f64>>() / nf,
+        y.iter().sum::<Vector3<f64>>() / nf,
+    ))
+}
+
 /// Umeyama's least-squares similarity from `x` to `y` (evo's `geometry.umeyama_alignment`).
 /// Errors if the point sets have different sizes, are empty, or the covariance has rank < 2.
 pub fn umeyama(
@@ -40,17 +63,12 @@ pub fn umeyama(
     y: &[Vector3<f64>],
     with_scale: bool,
 ) -> Result<Umeyama, EvalError> {
-    let n = x.len();
-    if n != y.len() || n == 0 {
-        return Err(EvalError::TooFewSamples {
-            what: "Umeyama alignment (equal, non-zero numbers of points)",
-            needed: n.max(1),
-            got: y.len().min(n),
-        });
-    }
+    let (n, mean_x, mean_y) = paired_means(
+        x,
+        y,
+        "Umeyama alignment (equal, non-zero numbers of points)",
+    )?;
     let nf = n as f64;
-    let mean_x = x.iter().sum::<Vector3<f64>>() / nf;
-    let mean_y = y.iter().sum::<Vector3<f64>>() / nf;
     // eq. 36
     let sigma_x = 1.0 / nf * x.iter().map(|p| (p - mean_x).norm_squared()).sum::<f64>();
     // eq. 38
@@ -89,17 +107,9 @@ pub fn umeyama(
 /// roll about its own line SE(3) alignment cannot fix. Errors if the sets differ in size,
 /// are empty, or have no horizontal extent.
 pub fn align_yaw(x: &[Vector3<f64>], y: &[Vector3<f64>]) -> Result<Umeyama, EvalError> {
-    let n = x.len();
-    if n != y.len() || n == 0 {
-        return Err(EvalError::TooFewSamples {
-            what: "yaw alignment (equal, non-zero numbers of points)",
-            needed: n.max(1),
-            got: y.len().min(n),
-        });
-    }
+    let (n, mean_x, mean_y) =
+        paired_means(x, y, "yaw alignment (equal, non-zero numbers of points)")?;
     let nf = n as f64;
-    let mean_x = x.iter().sum::<Vector3<f64>>() / nf;
-    let mean_y = y.iter().sum::<Vector3<f64>>() / nf;
     // θ maximises Σ (R_z(θ) x̃)·ỹ over the horizontal components.
     let (mut c, mut s) = (0.0, 0.0);
     for (xi, yi) in x.iter().zip(y) {

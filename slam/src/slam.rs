@@ -922,10 +922,6 @@ impl Slam {
                     && self
                         .last_kf_t_ns
                         .is_some_and(|t| (res.t_ns - t) as f64 * 1e-9 >= every_s);
-                // The keyframes this frame shares points with, most shared first.
-                let mut shared: Vec<(usize, u64)> =
-                    tr.inliers_per_node.iter().map(|(n, c)| (*c, *n)).collect();
-                shared.sort_unstable_by(|a, b| b.cmp(a));
                 if need_kf || check {
                     self.revisit_rebuilt = false;
                     let d = rel.translation.vector.norm();
@@ -958,10 +954,12 @@ impl Slam {
                         self.last_tracked = Some(*p);
                     }
                     if reuse && self.cfg.memory.reduce_graph {
-                        let linked: Vec<u64> = shared
+                        // The keyframes this frame shares points with.
+                        let linked: Vec<u64> = tr
+                            .inliers_per_node
                             .iter()
-                            .filter(|(c, _)| check || *c >= min_in)
-                            .map(|(_, n)| *n)
+                            .filter(|(_, c)| check || *c >= min_in)
+                            .map(|(n, _)| *n)
                             .collect();
                         // A loop check's keyframe always goes (the frame was tracked
                         // within a keyframe's distance of the old ones); a keyframe made
