@@ -14,7 +14,8 @@
 #      into libpython without linking it, as Python extension modules do), and a
 #      realsense2.pc (Version 2.x) whose Libs add `-Wl,--no-as-needed -lpython3.11` and an
 #      rpath to target/rs2 for other consumers;
-#   4. runs `cargo clippy -D warnings` and the `realsense_smoke` test (which builds and links)
+#   4. runs `cargo clippy -D warnings` (the driver and viwod with the feature) and the
+#      `realsense_smoke` test (which builds and links)
 #      with PKG_CONFIG_PATH pointing there (and LD_LIBRARY_PATH for running the test).
 #
 # Why the library carries the libpython dependency itself: cargo does not forward a
@@ -142,7 +143,7 @@ export PATH="$HOME/.cargo/bin:$PATH"
 set -x
 # (no separate `cargo build`: clippy checks the code and the smoke test builds and links it)
 if [ "$clippy" = 1 ]; then
-    cargo clippy --locked -p viwo-drivers --features realsense --all-targets -- -D warnings
+    cargo clippy --locked -p viwo-drivers -p viwod --features viwo-drivers/realsense,viwod/realsense --all-targets -- -D warnings
 fi
 LD_LIBRARY_PATH="$rs2${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}" \
     cargo test --locked -p viwo-drivers --features realsense --test realsense_smoke -- --nocapture

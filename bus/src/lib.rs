@@ -20,6 +20,7 @@
 //! ```
 
 pub mod messages;
+mod topics;
 
 use std::fmt::Debug;
 use std::time::Duration;
@@ -29,6 +30,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 
 pub use messages::*;
+pub use topics::*;
 
 /// The namespace used when neither the caller nor `$VIWO_NAMESPACE` gives one.
 pub const DEFAULT_NAMESPACE: &str = "viwo";
@@ -41,271 +43,6 @@ pub fn namespace_from_env() -> String {
         .ok()
         .filter(|s| !s.is_empty())
         .unwrap_or_else(|| DEFAULT_NAMESPACE.to_string())
-}
-
-/// Static description of a topic.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Topic {
-    /// Short name as used by the CLI (`imu`, `wheel`, ...); the service is `<ns>/<name>`.
-    pub name: &'static str,
-    /// The iceoryx2 type name of its payload.
-    pub type_name: &'static str,
-    /// One line for `viwo topics`.
-    pub description: &'static str,
-    /// Samples each subscriber can queue before the oldest is overwritten.
-    pub buffer: usize,
-    /// Samples a late subscriber receives on connecting.
-    pub history: usize,
-    /// Most subscribers at once. Every subscriber's queue is shared memory the publisher
-    /// reserves up front, so large payloads (camera frames) allow few.
-    pub max_subscribers: usize,
-}
-
-/// A message type with its topic. Small messages are also `Copy` and are published and
-/// received by value; large ones (camera frames) are written in place with
-/// [`Publisher::publish_in_place`] and read in place with [`Subscriber::recv_sample`].
-pub trait Message: ZeroCopySend + Debug + serde::Serialize + Send + 'static {
-    /// The topic this type is published on.
-    const TOPIC: Topic;
-
-    /// The publisher's sequence number, for types that carry one (gaps = lost samples).
-    fn seq(&self) -> Option<u64> {
-        None
-    }
-}
-
-/// The IMU topic.
-pub const IMU: Topic = Topic {
-    name: "imu",
-    type_name: "viwo::ImuSample",
-    description: "Hi226 samples in SI units (200 Hz)",
-    buffer: 400,
-    history: 0,
-    max_subscribers: MAX_SUBSCRIBERS,
-};
-/// The wheel-encoder topic.
-pub const WHEEL: Topic = Topic {
-    name: "wheel",
-    type_name: "viwo::WheelSample",
-    description: "STM32 encoder samples, unwrapped ticks (100 Hz)",
-    buffer: 200,
-    history: 0,
-    max_subscribers: MAX_SUBSCRIBERS,
-};
-/// The device health topic.
-pub const HEALTH: Topic = Topic {
-    name: "health",
-    type_name: "viwo::DeviceHealth",
-    description: "per-device link state, rates and error counters (1 Hz + changes)",
-    buffer: 64,
-    history: 8,
-    max_subscribers: MAX_SUBSCRIBERS,
-};
-/// Ground truth of the simulated devices (`viwod --sim`).
-pub const SIM_TRUTH: Topic = Topic {
-    name: "sim/truth",
-    type_name: "viwo::SimTruth",
-    description: "simulator ground truth per sample: true sample time and robot state",
-    buffer: 600,
-    history: 0,
-    max_subscribers: MAX_SUBSCRIBERS,
-};
-
-/// Static transforms (sensor mounts), kept in the history for late subscribers like
-/// ROS's latched `/tf_static`.
-pub const TF_STATIC: Topic = Topic {
-    name: "tf_static",
-    type_name: "viwo::TransformMsg",
-    description: "static transforms (sensor mounts), latched for late subscribers",
-    buffer: 64,
-    history: 64,
-    max_subscribers: MAX_SUBSCRIBERS,
-};
-/// Time-stamped transforms (odom→base_link at IMU rate, map→odom from SLAM).
-pub const TF: Topic = Topic {
-    name: "tf",
-    type_name: "viwo::TransformMsg",
-    description: "time-stamped transforms (map→odom, odom→base_link)",
-    buffer: 400,
-    history: 0,
-    max_subscribers: MAX_SUBSCRIBERS,
-};
-/// RGB-D frames (color + aligned depth), written in place in shared memory.
-pub const CAMERA: Topic = Topic {
-    name: "camera",
-    type_name: "viwo::RgbdFrame",
-    description: "RGB-D frames, color RGB8 + depth Z16 aligned to color (30 Hz)",
-    buffer: 2,
-    history: 0,
-    max_subscribers: 4,
-};
-/// Camera intrinsics and the depth scale, latched.
-pub const CAMERA_INFO: Topic = Topic {
-    name: "camera_info",
-    type_name: "viwo::CameraInfo",
-    description: "camera intrinsics and depth scale (latched)",
-    buffer: 4,
-    history: 1,
-    max_subscribers: MAX_SUBSCRIBERS,
-};
-
-/// Liveness of each daemon thread.
-pub const THREADS: Topic = Topic {
-    name: "threads",
-    type_name: "viwo::ThreadHealth",
-    description: "per-thread liveness of viwod (1 Hz from each processing loop)",
-    buffer: 64,
-    history: 16,
-    max_subscribers: MAX_SUBSCRIBERS,
-};
-/// The daemon's summary.
-pub const SYSTEM: Topic = Topic {
-    name: "system",
-    type_name: "viwo::SystemHealth",
-    description: "viwod summary: threads alive, devices streaming, status line (1 Hz)",
-    buffer: 16,
-    history: 1,
-    max_subscribers: MAX_SUBSCRIBERS,
-};
-/// Wheel speed commands to the STM32.
-pub const WHEEL_CMD: Topic = Topic {
-    name: "wheel_cmd",
-    type_name: "viwo::WheelCommandMsg",
-    description: "wheel speed commands for the STM32 (forwarded once, TTL at the MCU)",
-    buffer: 16,
-    history: 0,
-    max_subscribers: MAX_SUBSCRIBERS,
-};
-
-/// The fused odometry at IMU rate.
-pub const ODOM: Topic = Topic {
-    name: "odom_combined",
-    type_name: "viwo::Odometry",
-    description: "VIWO filter output: base_link in odom, twist, covariance (IMU rate)",
-    buffer: 400,
-    history: 1,
-    max_subscribers: MAX_SUBSCRIBERS,
-};
-/// Visual poses for the filter (from SLAM).
-pub const VISUAL_POSE: Topic = Topic {
-    name: "visual_pose",
-    type_name: "viwo::VisualPoseMsg",
-    description: "SLAM poses at image time for the filter",
-    buffer: 64,
-    history: 0,
-    max_subscribers: MAX_SUBSCRIBERS,
-};
-/// The filter's health.
-pub const FUSION_HEALTH: Topic = Topic {
-    name: "fusion_health",
-    type_name: "viwo::FusionHealth",
-    description: "filter counts, calibration and bias estimates with σ, slip (1 Hz)",
-    buffer: 16,
-    history: 1,
-    max_subscribers: MAX_SUBSCRIBERS,
-};
-/// The SLAM thread's status.
-pub const SLAM_STATUS: Topic = Topic {
-    name: "slam_status",
-    type_name: "viwo::SlamStatus",
-    description: "SLAM counts (frames, keyframes, loops) and frame-path time (1 Hz)",
-    buffer: 16,
-    history: 1,
-    max_subscribers: MAX_SUBSCRIBERS,
-};
-
-/// Every topic viwo knows.
-pub const TOPICS: &[Topic] = &[
-    IMU,
-    WHEEL,
-    HEALTH,
-    SIM_TRUTH,
-    TF_STATIC,
-    TF,
-    CAMERA,
-    CAMERA_INFO,
-    THREADS,
-    SYSTEM,
-    WHEEL_CMD,
-    ODOM,
-    VISUAL_POSE,
-    FUSION_HEALTH,
-    SLAM_STATUS,
-];
-
-/// Looks a topic up by its short name.
-pub fn topic_by_name(name: &str) -> Option<&'static Topic> {
-    TOPICS.iter().find(|t| t.name == name)
-}
-
-impl Message for ImuSample {
-    const TOPIC: Topic = IMU;
-    fn seq(&self) -> Option<u64> {
-        Some(self.seq)
-    }
-}
-impl Message for WheelSample {
-    const TOPIC: Topic = WHEEL;
-    fn seq(&self) -> Option<u64> {
-        Some(self.seq)
-    }
-}
-impl Message for DeviceHealth {
-    const TOPIC: Topic = HEALTH;
-}
-impl Message for SimTruth {
-    const TOPIC: Topic = SIM_TRUTH;
-}
-
-/// Transforms travel on two topics with one type; these wrappers pick the topic.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
-#[repr(C)]
-#[type_name("viwo::TransformMsg")]
-pub struct StaticTransform(pub TransformMsg);
-/// A time-stamped transform on the `tf` topic.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
-#[repr(C)]
-#[type_name("viwo::TransformMsg")]
-pub struct DynamicTransform(pub TransformMsg);
-
-impl Message for StaticTransform {
-    const TOPIC: Topic = TF_STATIC;
-}
-impl Message for DynamicTransform {
-    const TOPIC: Topic = TF;
-}
-impl Message for RgbdFrame {
-    const TOPIC: Topic = CAMERA;
-    fn seq(&self) -> Option<u64> {
-        Some(self.seq)
-    }
-}
-impl Message for CameraInfo {
-    const TOPIC: Topic = CAMERA_INFO;
-}
-impl Message for ThreadHealth {
-    const TOPIC: Topic = THREADS;
-}
-impl Message for SystemHealth {
-    const TOPIC: Topic = SYSTEM;
-}
-impl Message for WheelCommandMsg {
-    const TOPIC: Topic = WHEEL_CMD;
-}
-impl Message for Odometry {
-    const TOPIC: Topic = ODOM;
-    fn seq(&self) -> Option<u64> {
-        Some(self.seq)
-    }
-}
-impl Message for VisualPoseMsg {
-    const TOPIC: Topic = VISUAL_POSE;
-}
-impl Message for FusionHealth {
-    const TOPIC: Topic = FUSION_HEALTH;
-}
-impl Message for SlamStatus {
-    const TOPIC: Topic = SLAM_STATUS;
 }
 
 /// A request type served over iceoryx2 request-response (commands that need an answer;
@@ -327,7 +64,7 @@ impl Request for SimCommand {
 // Service limits: the same everywhere, because iceoryx2 refuses to open a service with
 // settings the creator did not allow.
 const MAX_PUBLISHERS: usize = 16;
-const MAX_SUBSCRIBERS: usize = 16;
+pub(crate) const MAX_SUBSCRIBERS: usize = 16;
 const MAX_NODES: usize = 32;
 const MAX_LISTENERS: usize = 16;
 const MAX_NOTIFIERS: usize = 8;

@@ -8,36 +8,22 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use viwo_bus::{
-    Bus, DeviceHealth, DeviceKind, ImuSample, Message, SimCommand, SimFault, WheelSample,
-};
+use viwo_bus::{Bus, DeviceHealth, DeviceKind, Message, SimCommand, SimFault, TopicFn};
 use viwo_core::time::{Clock, MonotonicClock};
 
-/// Runs `f::<T>` for the message type of topic `name`.
-macro_rules! with_topic {
-    ($name:expr, $f:ident, $($arg:expr),*) => {
-        match $name {
-            "imu" => $f::<ImuSample>($($arg),*),
-            "wheel" => $f::<WheelSample>($($arg),*),
-            "health" => $f::<DeviceHealth>($($arg),*),
-            "sim/truth" => $f::<viwo_bus::SimTruth>($($arg),*),
-            "threads" => $f::<viwo_bus::ThreadHealth>($($arg),*),
-            "system" => $f::<viwo_bus::SystemHealth>($($arg),*),
-            "wheel_cmd" => $f::<viwo_bus::WheelCommandMsg>($($arg),*),
-            "odom_combined" => $f::<viwo_bus::Odometry>($($arg),*),
-            "visual_pose" => $f::<viwo_bus::VisualPoseMsg>($($arg),*),
-            "fusion_health" => $f::<viwo_bus::FusionHealth>($($arg),*),
-            "slam_status" => $f::<viwo_bus::SlamStatus>($($arg),*),
-            "tf" => $f::<viwo_bus::DynamicTransform>($($arg),*),
-            "tf_static" => $f::<viwo_bus::StaticTransform>($($arg),*),
-            "camera" => $f::<viwo_bus::RgbdFrame>($($arg),*),
-            "camera_info" => $f::<viwo_bus::CameraInfo>($($arg),*),
-            other => bail!(
-                "unknown topic '{other}'; known topics: {}",
-                viwo_bus::TOPICS.iter().map(|t| t.name).collect::<Vec<_>>().join(", ")
-            ),
-        }
-    };
+/// `f.call::<T>()` for the message type of topic `name` (the bus's topic table), or
+/// an error that lists the topics.
+fn with_topic<F: TopicFn<Output = Result<()>>>(name: &str, f: F) -> Result<()> {
+    viwo_bus::with_topic(name, f).unwrap_or_else(|| {
+        bail!(
+            "unknown topic '{name}'; known topics: {}",
+            viwo_bus::TOPICS
+                .iter()
+                .map(|t| t.name)
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    })
 }
 
 fn open_bus(ns: &str, what: &str) -> Result<Bus> {
@@ -82,7 +68,14 @@ pub fn topics(ns: &str) -> Result<()> {
 
 /// `viwo echo TOPIC`.
 pub fn echo(ns: &str, topic: &str, count: Option<u64>, stop: Arc<AtomicBool>) -> Result<()> {
-    with_topic!(topic, echo_t, ns, count, stop)
+    struct Echo<'a>(&'a str, Option<u64>, Arc<AtomicBool>);
+    impl TopicFn for Echo<'_> {
+        type Output = Result<()>;
+        fn call<T: Message>(self) -> Result<()> {
+            echo_t::<T>(self.0, self.1, self.2)
+        }
+    }
+    with_topic(topic, Echo(ns, count, stop))
 }
 
 fn echo_t<T: Message>(ns: &str, count: Option<u64>, stop: Arc<AtomicBool>) -> Result<()> {
@@ -147,8 +140,14 @@ impl RateStats {
 
 /// `viwo hz TOPIC [--duration S]`.
 pub fn hz(ns: &str, topic: &str, duration: Option<f64>, stop: Arc<AtomicBool>) -> Result<()> {
-    let name = topic.to_string();
-    with_topic!(topic, hz_t, ns, &name, duration, stop)
+    struct Hz<'a>(&'a str, &'a str, Option<f64>, Arc<AtomicBool>);
+    impl TopicFn for Hz<'_> {
+        type Output = Result<()>;
+        fn call<T: Message>(self) -> Result<()> {
+            hz_t::<T>(self.0, self.1, self.2, self.3)
+        }
+    }
+    with_topic(topic, Hz(ns, topic, duration, stop))
 }
 
 fn hz_t<T: Message>(

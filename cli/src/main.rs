@@ -56,13 +56,19 @@ enum RobotCmd {
     },
 }
 
+/// Every topic of the bus's table, for the help and the argument check.
+fn topic_names() -> clap::builder::PossibleValuesParser {
+    clap::builder::PossibleValuesParser::new(viwo_bus::TOPICS.iter().map(|t| t.name))
+}
+
 #[derive(Debug, Subcommand)]
 enum Cmd {
     /// List the topics on the bus.
     Topics,
     /// Print every message of a topic as one JSON object per line.
     Echo {
-        /// Topic: imu, wheel, health, sim/control.
+        /// Topic (`viwo topics` lists what the bus has).
+        #[arg(value_parser = topic_names())]
         topic: String,
         /// Stop after this many messages.
         #[arg(long, short = 'n')]
@@ -70,7 +76,8 @@ enum Cmd {
     },
     /// Measure the rate of a topic.
     Hz {
-        /// Topic: imu, wheel, health.
+        /// Topic (`viwo topics` lists what the bus has).
+        #[arg(value_parser = topic_names())]
         topic: String,
         /// Measure this long, then print the result and exit (default: until Ctrl-C).
         #[arg(long, value_name = "S")]

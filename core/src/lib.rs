@@ -13,12 +13,14 @@
 //! `clippy.toml`), so every component can be driven by simulated time in tests and replay.
 
 pub mod component;
+pub mod config;
 pub mod tf;
 pub mod time;
 pub mod timesync;
 pub mod tum;
 
 pub use component::{Component, Progress};
+pub use config::ConfigProblem;
 pub use tf::{TfError, TfTree};
 pub use time::{Clock, MonotonicClock, SimClock};
 pub use timesync::{ClockTranslator, Stamp, TimeSyncError, TranslatorConfig};

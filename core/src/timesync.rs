@@ -111,6 +111,7 @@ use std::collections::VecDeque;
 use serde::Deserialize;
 use thiserror::Error;
 
+use crate::config::{ConfigProblem, join};
 use crate::time::NS_PER_S;
 
 /// Pings kept for the two-way estimate (64 s at 2 Hz; pings older than two windows also
@@ -188,26 +189,11 @@ impl Default for TranslatorConfig {
     }
 }
 
-/// One problem found by [`TranslatorConfig::validate`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct ConfigProblem {
-    /// The config key (field name).
-    pub key: &'static str,
-    /// What is wrong and what would be right.
-    pub reason: &'static str,
-}
-
-impl std::fmt::Display for ConfigProblem {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}: {}", self.key, self.reason)
-    }
-}
-
 impl TranslatorConfig {
     /// Checks the configuration; returns every problem found.
     pub fn validate(&self) -> Result<(), TimeSyncError> {
         let mut p = Vec::new();
-        let mut bad = |key, reason| p.push(ConfigProblem { key, reason });
+        let mut bad = |key: &str, reason: &str| p.push(ConfigProblem::new(key, reason));
         if self.tick_ns == 0 {
             bad("tick_ns", "must be > 0");
         }
@@ -309,13 +295,6 @@ impl TimeSyncError {
     pub fn is_retryable(&self) -> bool {
         !matches!(self, TimeSyncError::InvalidConfig(_))
     }
-}
-
-fn join(p: &[ConfigProblem]) -> String {
-    p.iter()
-        .map(ToString::to_string)
-        .collect::<Vec<_>>()
-        .join("; ")
 }
 
 /// The translation of one device sample.
@@ -1052,7 +1031,7 @@ mod tests {
         let Err(TimeSyncError::InvalidConfig(p)) = bad.validate() else {
             panic!("expected config errors");
         };
-        let keys: Vec<_> = p.iter().map(|p| p.key).collect();
+        let keys: Vec<_> = p.iter().map(|p| p.key.as_str()).collect();
         assert_eq!(
             keys,
             ["tick_ns", "recover_phase", "bucket_ns", "max_skew_ppm"]

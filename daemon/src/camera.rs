@@ -1,18 +1,14 @@
 //! The camera reader thread on the robot: the D435 (feature `realsense`) or a V4L2/UVC
 //! camera, writing frames straight into the loaned shared-memory samples.
 
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
-use std::thread::JoinHandle;
-
 use serde::Deserialize;
 use viwo_bus::{Bus, CameraInfo, DeviceHealth, Publisher, RgbdFrame};
-use viwo_core::time::Clock;
+use viwo_core::config::ConfigProblem;
 use viwo_drivers::camera::realsense::D435Config;
 use viwo_drivers::camera::v4l2::{V4l2Config, V4l2Source};
 use viwo_drivers::camera::{CameraDriver, FrameOutputs, OutputError};
 
-use crate::run::{DebugHang, StartError};
+use crate::runner::{Running, Spawner, StartError};
 
 /// Which camera driver reads the camera.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
@@ -52,7 +48,7 @@ impl Default for CameraSection {
 
 impl CameraSection {
     /// Every problem with its key path (only for the selected driver).
-    pub fn problems(&self) -> Vec<(String, String)> {
+    pub fn problems(&self) -> Vec<ConfigProblem> {
         if !self.enabled {
             return Vec::new();
         }
@@ -60,17 +56,13 @@ impl CameraSection {
             CameraKind::Realsense => ("camera.realsense", self.realsense.problems()),
             CameraKind::V4l2 => ("camera.v4l2", self.v4l2.problems()),
         };
-        let mut out: Vec<(String, String)> = problems
-            .into_iter()
-            .map(|p| (format!("{prefix}.{}", p.key), p.message))
-            .collect();
+        let mut out: Vec<ConfigProblem> = problems.into_iter().map(|p| p.under(prefix)).collect();
         if self.driver == CameraKind::Realsense && !cfg!(feature = "realsense") {
-            out.push((
-                "camera.driver".into(),
+            out.push(ConfigProblem::new(
+                "camera.driver",
                 "this viwod was built without librealsense2 support: rebuild with \
                  `cargo build --release -p viwod --features realsense` (see drivers/README.md), \
-                 or use driver = \"v4l2\""
-                    .into(),
+                 or use driver = \"v4l2\"",
             ));
         }
         out
@@ -104,70 +96,46 @@ impl FrameOutputs for BusFrames {
 }
 
 /// Starts the camera thread.
-pub fn spawn_camera(
-    cam: &CameraSection,
-    namespace: &str,
-    rt: &crate::realtime::RealtimeConfig,
-    clock: Arc<dyn Clock>,
-    stop: Arc<AtomicBool>,
-    hang: Option<DebugHang>,
-) -> Result<JoinHandle<()>, StartError> {
+///
+/// # Errors
+///
+/// [`StartError`] when the thread cannot start or the driver cannot be built.
+pub fn spawn_camera(cam: &CameraSection, spawner: &Spawner) -> Result<Running, StartError> {
     let cam = cam.clone();
-    let ns = namespace.to_string();
-    let rt = rt.clone();
-    std::thread::Builder::new()
-        .name("viwod-camera".into())
-        .spawn(move || {
-            rt.apply_to_current_thread("camera");
-            let setup = || -> Result<_, viwo_bus::BusError> {
-                let bus = Bus::open("viwod-camera", &ns)?;
-                let out = BusFrames {
-                    frames: bus.publisher()?,
-                    info: bus.publisher()?,
-                    health: bus.publisher()?,
-                };
-                Ok((bus, out))
-            };
-            let (bus, out) = match setup() {
-                Ok(p) => p,
-                Err(e) => {
-                    tracing::error!(error = %e, "camera thread cannot open the bus");
-                    return;
-                }
-            };
-            match cam.driver {
-                CameraKind::V4l2 => {
-                    let settings = cam.v4l2.driver_settings();
-                    let src = V4l2Source::new(cam.v4l2.clone(), clock.clone());
-                    match CameraDriver::new(src, settings, clock.clone(), out) {
-                        Ok(d) => crate::run::drive(d, &bus, &*clock, &stop, hang.as_ref()),
-                        Err(e) => tracing::error!(error = %e, "camera driver not started"),
-                    }
-                }
-                #[cfg(feature = "realsense")]
-                CameraKind::Realsense => {
-                    let settings = cam.realsense.driver_settings();
-                    let src = viwo_drivers::camera::realsense::D435Source::new(
-                        cam.realsense.clone(),
-                        clock.clone(),
-                    );
-                    match CameraDriver::new(src, settings, clock.clone(), out) {
-                        Ok(d) => crate::run::drive(d, &bus, &*clock, &stop, hang.as_ref()),
-                        Err(e) => tracing::error!(error = %e, "camera driver not started"),
-                    }
-                }
-                #[cfg(not(feature = "realsense"))]
-                CameraKind::Realsense => {
-                    let _ = (bus, out);
-                    tracing::error!(
-                        "camera.driver = \"realsense\" but this viwod was built without the \
-                         `realsense` feature; no camera"
-                    );
-                }
-            }
+    let outputs = |bus: &Bus| -> Result<BusFrames, String> {
+        let e = |e: viwo_bus::BusError| format!("cannot create the camera's publishers: {e}");
+        Ok(BusFrames {
+            frames: bus.publisher().map_err(e)?,
+            info: bus.publisher().map_err(e)?,
+            health: bus.publisher().map_err(e)?,
         })
-        .map_err(|source| StartError::Thread {
-            name: "viwod-camera".into(),
-            source,
-        })
+    };
+    match cam.driver {
+        CameraKind::V4l2 => spawner.spawn_component("camera", Some("camera"), move |cx| {
+            let settings = cam.v4l2.driver_settings();
+            let src = V4l2Source::new(cam.v4l2.clone(), cx.clock.clone());
+            CameraDriver::new(src, settings, cx.clock.clone(), outputs(cx.bus)?)
+                .map_err(|e| e.to_string())
+        }),
+        #[cfg(feature = "realsense")]
+        CameraKind::Realsense => spawner.spawn_component("camera", Some("camera"), move |cx| {
+            let settings = cam.realsense.driver_settings();
+            let src = viwo_drivers::camera::realsense::D435Source::new(
+                cam.realsense.clone(),
+                cx.clock.clone(),
+            );
+            CameraDriver::new(src, settings, cx.clock.clone(), outputs(cx.bus)?)
+                .map_err(|e| e.to_string())
+        }),
+        #[cfg(not(feature = "realsense"))]
+        CameraKind::Realsense => {
+            let _ = outputs;
+            Err(StartError::Device {
+                device: "camera",
+                message: "camera.driver = \"realsense\" but this viwod was built without the \
+                          `realsense` feature"
+                    .into(),
+            })
+        }
+    }
 }

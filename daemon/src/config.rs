@@ -5,7 +5,6 @@
 //! unknown keys and wrong types come from deserialization (the offending key is dropped
 //! and deserialization retried to find the next), the rest from [`Config::validate`].
 
-use std::fmt;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
@@ -73,16 +72,17 @@ impl Default for FusionSection {
 impl Config {
     /// The filter configuration the daemon runs: with extrinsics from the TF table when
     /// asked, and the wheel geometry of the simulator in `--sim` mode.
-    pub fn fusion_filter(&self, mode: Mode) -> Result<viwo_fusion::FusionConfig, String> {
+    pub fn fusion_filter(&self, mode: Mode) -> Result<viwo_fusion::FusionConfig, ConfigProblem> {
         let mut f = self.fusion.filter.clone();
         if self.fusion.use_tf_extrinsics {
-            let tree = self.tf.tree().map_err(|e| e.to_string())?;
+            let problem = |m: String| ConfigProblem::new("fusion.use_tf_extrinsics", m);
+            let tree = self.tf.tree().map_err(|e| problem(e.to_string()))?;
             f.extrinsics = viwo_fusion::config::ExtrinsicsConfig::from_tf(
                 &tree,
                 viwo_core::tf::frames::IMU_LINK,
                 viwo_core::tf::frames::CAMERA_COLOR_OPTICAL_FRAME,
             )
-            .map_err(|e| format!("extrinsics from [tf]: {e}"))?;
+            .map_err(|e| problem(format!("extrinsics from [tf]: {e}")))?;
         }
         if mode == Mode::Sim {
             f.wheel.wheel_radius_m = self.sim.stm32.wheel_radius_m;
@@ -95,14 +95,15 @@ impl Config {
     /// `T_base_link_camera` (optical frame) of the SLAM: the `[tf]` mount of
     /// `camera_color_optical_frame`, the same one the filter's `extrinsics.base_cam` is
     /// taken from.
-    pub fn slam_base_cam(&self) -> Result<nalgebra::Isometry3<f64>, String> {
-        let tree = self.tf.tree().map_err(|e| e.to_string())?;
+    pub fn slam_base_cam(&self) -> Result<nalgebra::Isometry3<f64>, ConfigProblem> {
+        let problem = |m: String| ConfigProblem::new("tf.static", m);
+        let tree = self.tf.tree().map_err(|e| problem(e.to_string()))?;
         tree.lookup(
             viwo_core::tf::frames::BASE_LINK,
             viwo_core::tf::frames::CAMERA_COLOR_OPTICAL_FRAME,
             0,
         )
-        .map_err(|e| format!("camera mount from [tf]: {e}"))
+        .map_err(|e| problem(format!("camera mount from [tf]: {e}")))
     }
 }
 
@@ -219,27 +220,7 @@ impl Default for StatusConfig {
     }
 }
 
-/// One problem in a config file.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Problem {
-    /// Dotted key path (`imu.baud`), or empty for the file as a whole.
-    pub key: String,
-    /// What is wrong and what to do.
-    pub message: String,
-    /// 1-based line of the key in the file, when known.
-    pub line: Option<usize>,
-}
-
-impl fmt::Display for Problem {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match (self.line, self.key.is_empty()) {
-            (Some(l), false) => write!(f, "line {l}: {}: {}", self.key, self.message),
-            (Some(l), true) => write!(f, "line {l}: {}", self.message),
-            (None, false) => write!(f, "{}: {}", self.key, self.message),
-            (None, true) => write!(f, "{}", self.message),
-        }
-    }
-}
+pub use viwo_core::config::ConfigProblem;
 
 /// Why a configuration could not be used.
 #[derive(Debug, thiserror::Error)]
@@ -259,7 +240,7 @@ pub enum ConfigError {
         /// The file.
         path: PathBuf,
         /// Every problem found.
-        problems: Vec<Problem>,
+        problems: Vec<ConfigProblem>,
     },
     /// No file was given or found.
     #[error(
@@ -269,7 +250,7 @@ pub enum ConfigError {
     NotFound,
 }
 
-fn list(problems: &[Problem]) -> String {
+fn list(problems: &[ConfigProblem]) -> String {
     problems
         .iter()
         .map(|p| format!("  {p}"))
@@ -298,10 +279,9 @@ impl Config {
             Ok(t) => t,
             Err(e) => {
                 let line = e.span().map(|s| line_of(text, s.start));
-                return Err(invalid(vec![Problem {
-                    key: String::new(),
-                    message: format!("not valid TOML: {}", first_line(e.message())),
+                return Err(invalid(vec![ConfigProblem {
                     line,
+                    ..ConfigProblem::new("", format!("not valid TOML: {}", first_line(e.message())))
                 }]));
             }
         };
@@ -320,7 +300,10 @@ impl Config {
                     let message = first_line(&e.inner().to_string()).to_string();
                     let line = find_key_line(text, &key);
                     let removed = remove_path(&mut table, &key);
-                    problems.push(Problem { key, message, line });
+                    problems.push(ConfigProblem {
+                        line,
+                        ..ConfigProblem::new(key, message)
+                    });
                     if !removed {
                         break;
                     }
@@ -365,22 +348,10 @@ impl Config {
     }
 
     /// Every semantic problem (ranges, required keys), with key paths. Pure.
-    pub fn validate(&self, mode: Mode) -> Vec<Problem> {
+    pub fn validate(&self, mode: Mode) -> Vec<ConfigProblem> {
         let mut out = Vec::new();
-        for (key, message) in self.realtime.problems() {
-            out.push(Problem {
-                key,
-                message,
-                line: None,
-            });
-        }
-        let mut bad = |key: &str, message: String| {
-            out.push(Problem {
-                key: key.to_string(),
-                message,
-                line: None,
-            })
-        };
+        out.extend(self.realtime.problems());
+        let mut bad = |key: &str, message: String| out.push(ConfigProblem::new(key, message));
         if self.bus.namespace.is_empty()
             || self
                 .bus
@@ -453,24 +424,22 @@ impl Config {
             bad("tf.static", e.to_string());
         }
         positive(&mut bad, "tf.history_s", self.tf.history_s);
-        for (key, message) in self.log.validate("log") {
-            bad(&key, message);
-        }
+        let mut nested = self.log.validate("log");
         if mode == Mode::Hardware {
-            for (key, message) in self.camera.problems() {
-                bad(&key, message);
-            }
+            nested.extend(self.camera.problems());
         }
-        for p in self.slam.validate() {
-            bad(&format!("slam.{}", p.key), p.message);
+        nested.extend(self.slam.validate().into_iter().map(|p| p.under("slam")));
+        for p in nested {
+            bad(&p.key, p.message);
         }
         match self.fusion_filter(mode) {
             Ok(f) => {
                 for p in f.validate() {
-                    bad(&format!("fusion.filter.{}", p.key), p.message.clone());
+                    let p = p.under("fusion.filter");
+                    bad(&p.key, p.message);
                 }
             }
-            Err(e) => bad("fusion.use_tf_extrinsics", e),
+            Err(p) => bad(&p.key, p.message),
         }
         if !(self.tf.max_extrapolation_ms >= 0.0 && self.tf.max_extrapolation_ms.is_finite()) {
             bad("tf.max_extrapolation_ms", "must be ≥ 0".into());
@@ -482,8 +451,8 @@ impl Config {
             );
         }
         let s = &self.sim;
-        if let Some(m) = s.repeat_problem() {
-            bad("sim.repeat", m);
+        if let Some(p) = s.repeat_problem() {
+            bad(&p.key, p.message);
         }
         positive(&mut bad, "sim.imu.rate_hz", s.imu.rate_hz);
         positive(
@@ -572,7 +541,7 @@ fn translator(
                 &format!("{section}.rate_hz"),
                 format!(
                     "gives an unusable clock translator: {}: {}",
-                    p.key, p.reason
+                    p.key, p.message
                 ),
             );
         }
@@ -631,7 +600,7 @@ fn find_key_line(text: &str, key: &str) -> Option<usize> {
 mod tests {
     use super::*;
 
-    fn parse(text: &str, mode: Mode) -> Result<Config, Vec<Problem>> {
+    fn parse(text: &str, mode: Mode) -> Result<Config, Vec<ConfigProblem>> {
         match Config::parse(text, Path::new("test.toml"), mode) {
             Ok(c) => Ok(c),
             Err(ConfigError::Invalid { problems, .. }) => Err(problems),

@@ -8,11 +8,14 @@ pub mod fusion_thread;
 pub mod notify;
 pub mod realtime;
 pub mod run;
+pub mod runner;
 pub mod sim_camera;
 pub mod slam_thread;
 pub mod status;
+pub mod supervisor;
 pub mod tf;
 pub mod wheel_cmd;
 
-pub use config::{Config, ConfigError, Mode, Problem};
-pub use run::{RunOptions, RunSummary, StartError, run};
+pub use config::{Config, ConfigError, ConfigProblem, Mode};
+pub use run::{RunOptions, RunSummary, run};
+pub use runner::{DebugHang, StartError};

@@ -50,14 +50,14 @@ struct Args {
     debug_hang: Option<String>,
 }
 
-fn parse_hang(s: &str) -> Result<viwod::run::DebugHang, String> {
+fn parse_hang(s: &str) -> Result<viwod::DebugHang, String> {
     let (thread, secs) = s
         .split_once(':')
         .ok_or_else(|| format!("--debug-hang wants THREAD:SECONDS, got '{s}'"))?;
     let secs: f64 = secs
         .parse()
         .map_err(|_| format!("--debug-hang: '{secs}' is not a number of seconds"))?;
-    Ok(viwod::run::DebugHang {
+    Ok(viwod::DebugHang {
         thread: thread.to_string(),
         after: Duration::from_secs_f64(secs.max(0.0)),
     })

@@ -8,6 +8,7 @@
 //! What was applied is logged once per thread at `info`.
 
 use serde::Deserialize;
+use viwo_core::config::ConfigProblem;
 
 /// The threads a priority or affinity can be given to.
 pub const THREADS: [&str; 4] = ["imu", "wheel", "fusion", "camera"];
@@ -67,7 +68,7 @@ pub struct Applied {
 
 impl RealtimeConfig {
     /// Problems with the values themselves (`key`, message), for config validation.
-    pub fn problems(&self) -> Vec<(String, String)> {
+    pub fn problems(&self) -> Vec<ConfigProblem> {
         let mut out = Vec::new();
         for (key, p) in [
             ("realtime.imu_priority", self.imu_priority),
@@ -75,7 +76,7 @@ impl RealtimeConfig {
             ("realtime.fusion_priority", self.fusion_priority),
         ] {
             if p > 99 {
-                out.push((
+                out.push(ConfigProblem::new(
                     key.to_string(),
                     format!("{p} is not a SCHED_FIFO priority (1–99, 0 = not realtime)"),
                 ));
@@ -90,7 +91,10 @@ impl RealtimeConfig {
             ("realtime.camera_cpus", &self.camera_cpus),
         ] {
             if let Some(c) = cpus.iter().find(|&&c| c >= max) {
-                out.push((key.to_string(), format!("CPU {c} is beyond CPU_SETSIZE")));
+                out.push(ConfigProblem::new(
+                    key.to_string(),
+                    format!("CPU {c} is beyond CPU_SETSIZE"),
+                ));
             } else if self.enabled
                 && let Some(c) = cpus.iter().find(|&&c| c >= ncpu)
             {
@@ -298,7 +302,7 @@ mod tests {
             ..Default::default()
         };
         let p = cfg.problems();
-        let keys: Vec<_> = p.iter().map(|(k, _)| k.as_str()).collect();
+        let keys: Vec<_> = p.iter().map(|p| p.key.as_str()).collect();
         assert_eq!(keys, vec!["realtime.imu_priority", "realtime.camera_cpus"]);
     }
 }

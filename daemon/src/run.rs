@@ -1,22 +1,18 @@
-//! Thread wiring of viwod: one reader thread per device, the supervisor on the calling
-//! thread. Threads exchange data only through iceoryx2; the only thing they share is the
-//! shutdown flag.
+//! The wiring of viwod: which components run, on which threads, and the supervisor loop
+//! on the calling thread. Threads exchange data only through iceoryx2; what they share
+//! in memory is the shutdown flag and each thread's liveness (`runner.rs`).
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
+use std::sync::mpsc::Receiver;
 use std::time::Duration;
 
 use viwo_bus::{
-    Bus, BusError, CameraInfo, DeviceHealth, DeviceKind, FixedName, ImuSample, Message, Publisher,
-    RgbdFrame, SimCommand, SimCommandAck, SimFault, SimTruth, StaticTransform, SystemHealth,
-    ThreadHealth, ThreadState, WheelSample,
+    Bus, DeviceHealth, DeviceKind, ImuSample, Publisher, Server, SimCommand, SimCommandAck,
+    SimFault, SimTruth, StaticTransform, SystemHealth, WheelCommandMsg, WheelSample,
 };
-use viwo_core::component::{Component, Progress};
 use viwo_core::time::{Clock, MonotonicClock};
-use viwo_drivers::Outputs;
 use viwo_drivers::hi226::Hi226Driver;
 use viwo_drivers::stm32::{Stm32Driver, Stm32Transport};
 use viwo_drivers::transport::SerialConnector;
@@ -24,7 +20,9 @@ use viwo_sim::{Fault, Motion, Simulation, Truth, TruthSink};
 
 use crate::config::{Config, Mode};
 use crate::notify::Notifier;
-use crate::status::StatusLine;
+use crate::runner::{BusOutputs, DebugHang, Running, Spawner, StartError};
+use crate::supervisor::{Event, Settings, Supervisor, Tick};
+use crate::wheel_cmd::Commanded;
 
 /// Options that do not belong in the config file.
 #[derive(Debug, Clone, Default)]
@@ -44,40 +42,6 @@ pub struct RunOptions {
     pub log_dir: Option<PathBuf>,
 }
 
-/// Why the daemon could not start.
-#[derive(Debug, thiserror::Error)]
-pub enum StartError {
-    /// The bus could not be opened.
-    #[error(transparent)]
-    Bus(#[from] BusError),
-    /// The simulator could not be started.
-    #[error("cannot start the simulated devices in {dir}: {source}")]
-    Sim {
-        /// The runtime directory.
-        dir: PathBuf,
-        /// The OS error.
-        #[source]
-        source: std::io::Error,
-    },
-    /// A thread could not be spawned.
-    #[error("cannot start thread {name}: {source}")]
-    Thread {
-        /// The thread.
-        name: String,
-        /// The OS error.
-        #[source]
-        source: std::io::Error,
-    },
-    /// A driver could not be created.
-    #[error("{device}: {message}")]
-    Device {
-        /// Device.
-        device: &'static str,
-        /// What went wrong.
-        message: String,
-    },
-}
-
 /// What the daemon did, for the final log line and tests.
 #[derive(Debug, Clone, Default)]
 pub struct RunSummary {
@@ -87,165 +51,249 @@ pub struct RunSummary {
     pub secs: f64,
 }
 
-/// Publishes a driver's outputs on the bus.
-pub(crate) struct BusOutputs<T: Message + Copy> {
-    samples: Publisher<T>,
-    health: Publisher<DeviceHealth>,
-    errors: u64,
-}
-
-impl<T: Message + Copy> BusOutputs<T> {
-    pub(crate) fn new(bus: &Bus) -> Result<Self, BusError> {
-        Ok(BusOutputs {
-            samples: bus.publisher::<T>()?,
-            health: bus.publisher::<DeviceHealth>()?,
-            errors: 0,
-        })
-    }
-
-    fn failed(&mut self, e: BusError) {
-        self.errors += 1;
-        if self.errors == 1 || self.errors.is_power_of_two() {
-            tracing::error!(error = %e, count = self.errors, "publishing failed");
-        }
-    }
-}
-
-impl<T: Message + Copy> Outputs<T> for BusOutputs<T> {
-    fn sample(&mut self, s: &T) {
-        if let Err(e) = self.samples.publish(s) {
-            self.failed(e);
-        }
-    }
-    fn health(&mut self, h: &DeviceHealth) {
-        if let Err(e) = self.health.publish(h) {
-            self.failed(e);
-        }
-    }
-}
-
-/// Fault injection for tests of the watchdog: the named thread stops processing (and
-/// reporting) after the given time, as a thread stuck in a driver call would.
-#[derive(Debug, Clone)]
-pub struct DebugHang {
-    /// Component name (`imu`, `wheel`).
-    pub thread: String,
-    /// When, after the thread started.
-    pub after: Duration,
-}
-
-/// Runs a component until `stop` is set, publishing its liveness once a second.
-pub(crate) fn drive<C: Component>(
-    mut c: C,
-    bus: &Bus,
-    clock: &dyn Clock,
-    stop: &AtomicBool,
-    hang: Option<&DebugHang>,
-) {
-    let name = c.name().to_string();
-    let span = tracing::info_span!("component", name = name.as_str());
-    let _enter = span.enter();
-    let reporter = bus.publisher::<ThreadHealth>();
-    if let Err(e) = &reporter {
-        tracing::warn!(error = %e, "thread health will not be published");
-    }
-    let mut th = ThreadHealth {
-        name: FixedName::new(&name),
-        ..Default::default()
+/// Runs the daemon until `stop` is set (or `opts.duration` passes).
+///
+/// # Errors
+///
+/// [`StartError`] when the bus, the simulator, a thread or a component cannot start.
+pub fn run(
+    cfg: &Config,
+    mode: Mode,
+    opts: &RunOptions,
+    stop: Arc<AtomicBool>,
+) -> Result<RunSummary, StartError> {
+    let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
+    let t_start = clock.now_ns();
+    let bus = Bus::open("viwod", &cfg.bus.namespace)?;
+    let health_sub = bus.subscriber::<DeviceHealth>()?;
+    let system_pub = bus.publisher::<SystemHealth>()?;
+    let sim = match mode {
+        Mode::Sim => Some(SimSide::start(cfg, opts, &bus, &clock)?),
+        Mode::Hardware => None,
     };
-    let report = |th: &mut ThreadHealth, state: ThreadState| {
-        th.t_host_ns = clock.now_ns();
-        th.state = state as u8;
-        if let Ok(p) = &reporter
-            && let Err(e) = p.publish(th)
-        {
-            tracing::debug!(error = %e, "thread health");
-        }
-    };
-    report(&mut th, ThreadState::Starting);
-    if let Err(e) = c.start() {
-        if c.is_fatal(&e) {
-            tracing::error!(error = %e, "start failed");
-            c.stop();
-            report(&mut th, ThreadState::Failed);
-            return;
-        }
-        // e.g. a camera not plugged in yet: `process` retries with backoff
-        tracing::warn!(error = %e, "not available at start; retrying");
-    }
-    let t0 = clock.now_ns();
-    let hang_at = hang
-        .filter(|h| h.thread == name)
-        .map(|h| t0 + h.after.as_nanos() as u64);
-    let mut next_report = t0;
-    let mut failed = false;
-    while !stop.load(Ordering::Relaxed) {
-        th.iterations += 1;
-        match c.process() {
-            Ok(Progress::Worked) => th.worked += 1,
-            Ok(Progress::Idle) => {}
-            Err(e) => {
-                th.errors += 1;
-                if c.is_fatal(&e) {
-                    tracing::error!(error = %e, "stopping after a fatal error");
-                    failed = true;
-                    break;
-                }
-                tracing::warn!(error = %e, "processing error");
-            }
-        }
-        let now = clock.now_ns();
-        if now >= next_report {
-            next_report = now + 1_000_000_000;
-            report(&mut th, ThreadState::Running);
-        }
-        if hang_at.is_some_and(|t| now >= t) {
-            tracing::warn!("debug hang injected: this thread stops processing and reporting");
-            while !stop.load(Ordering::Relaxed) {
-                clock.sleep_until_ns(clock.now_ns() + 50_000_000);
-            }
-        }
-    }
-    c.stop();
-    report(
-        &mut th,
-        if failed {
-            ThreadState::Failed
-        } else {
-            ThreadState::Stopped
+    // Before any thread starts, so that every thread's memory is locked too.
+    cfg.realtime.lock_memory();
+    let rt = cfg.realtime.clone();
+    let spawner = Spawner::new(
+        &cfg.bus.namespace,
+        clock.clone(),
+        stop.clone(),
+        opts.debug_hang.clone(),
+        move |key| {
+            rt.apply_to_current_thread(key);
         },
     );
-}
-
-fn spawn(name: &str, f: impl FnOnce() + Send + 'static) -> Result<JoinHandle<()>, StartError> {
-    std::thread::Builder::new()
-        .name(name.to_string())
-        .spawn(f)
-        .map_err(|source| StartError::Thread {
-            name: name.to_string(),
-            source,
-        })
-}
-
-/// [`spawn`] for a thread with `[realtime]` settings (applied first thing in the thread).
-fn spawn_rt(
-    name: &str,
-    rt: &crate::realtime::RealtimeConfig,
-    key: &'static str,
-    f: impl FnOnce() + Send + 'static,
-) -> Result<JoinHandle<()>, StartError> {
-    let rt = rt.clone();
-    spawn(name, move || {
-        rt.apply_to_current_thread(key);
-        f();
+    // The recorder starts first and stops last (its own stop flag): it sees every sample.
+    let recorder_stop = Arc::new(AtomicBool::new(false));
+    let recorder = spawn_recorder(cfg, opts, &spawner.with_stop(recorder_stop.clone()))?;
+    let (threads, can_sim) = spawn_components(cfg, mode, opts, sim.as_ref(), &spawner)?;
+    let tf_static = publish_static_transforms(cfg, &bus)?;
+    let notifier = Notifier::from_env();
+    notifier.ready();
+    let settings = Settings {
+        status_interval_s: cfg.status.interval_s,
+        watchdog: notifier.watchdog(),
+        sim: mode == Mode::Sim,
+    };
+    let liveness = threads
+        .iter()
+        .map(|r| (r.name, r.liveness.clone()))
+        .collect();
+    let mut sup = Supervisor::new(settings, liveness, t_start);
+    let end = opts.duration.map(|d| t_start + d.as_nanos() as u64);
+    while !stop.load(Ordering::Relaxed) && end.is_none_or(|e| clock.now_ns() < e) {
+        let _ = health_sub.wait(Duration::from_millis(100));
+        drain_health(&health_sub, &mut sup);
+        if let Some(s) = &sim {
+            s.pump();
+        }
+        let tick = sup.tick(clock.now_ns());
+        if tick.second.is_some() {
+            // hand the latched static transforms to subscribers that joined since
+            if let Err(e) = tf_static.update_connections() {
+                tracing::debug!(error = %e, "tf_static");
+            }
+        }
+        act(tick, &sup, opts.bus_input, &notifier, &system_pub);
+    }
+    tracing::info!("shutting down");
+    notifier.stopping();
+    stop.store(true, Ordering::SeqCst);
+    join(threads);
+    drop(can_sim);
+    recorder_stop.store(true, Ordering::SeqCst);
+    join(recorder);
+    // Final health reports from the stopped drivers.
+    drain_health(&health_sub, &mut sup);
+    drop(sim);
+    Ok(RunSummary {
+        health: sup.health().copied().collect(),
+        secs: clock.secs_since(t_start),
     })
 }
 
-/// Opens a thread's own bus node (named after the thread), or logs why it cannot.
-pub(crate) fn open_bus(node: &str, ns: &str) -> Option<Bus> {
-    Bus::open(node, ns)
-        .map_err(|e| tracing::error!(error = %e, thread = node, "cannot open the bus"))
-        .ok()
+/// Every health report waiting on the topic into the supervisor.
+fn drain_health(sub: &viwo_bus::Subscriber<DeviceHealth>, sup: &mut Supervisor) {
+    loop {
+        match sub.recv() {
+            Ok(Some(h)) => sup.on_health(h),
+            Ok(None) => break,
+            Err(e) => {
+                tracing::warn!(error = %e, "health topic");
+                break;
+            }
+        }
+    }
+}
+
+/// Does what a supervisor tick asks: log, STATUS=, the `system` topic, the watchdog.
+fn act(
+    tick: Tick,
+    sup: &Supervisor,
+    bus_input: bool,
+    notifier: &Notifier,
+    system_pub: &Publisher<SystemHealth>,
+) {
+    for e in &tick.events {
+        match e {
+            Event::Degraded(d) => tracing::warn!(device = %d, "device degraded"),
+            Event::Recovered(d) => tracing::info!(device = %d, "device recovered"),
+            Event::ThreadEnded(name) => {
+                tracing::error!(thread = name, "component thread ended unexpectedly");
+            }
+            Event::WatchdogWithheld(stuck) => tracing::error!(
+                threads = ?stuck,
+                "threads stopped making progress; withholding the watchdog ping"
+            ),
+        }
+    }
+    if let Some(line) = tick.status_line {
+        if bus_input && !sup.any_device() {
+            tracing::info!(
+                target: "viwod::status",
+                "bus input: no device readers here; the filter and the SLAM read what \
+                 another process publishes (viwo replay)"
+            );
+        } else {
+            tracing::info!(target: "viwod::status", "{line}");
+        }
+    }
+    if let Some(second) = tick.second {
+        notifier.status(&second.status);
+        if let Err(e) = system_pub.publish(&second.system) {
+            tracing::debug!(error = %e, "system health");
+        }
+    }
+    if tick.ping_watchdog {
+        notifier.watchdog_ping();
+    }
+}
+
+fn join(threads: impl IntoIterator<Item = Running>) {
+    for r in threads {
+        if r.handle.join().is_err() {
+            tracing::error!(thread = r.name, "component thread panicked");
+        }
+    }
+}
+
+/// The static transforms of `[tf]`, latched in the topic's history for late subscribers.
+fn publish_static_transforms(
+    cfg: &Config,
+    bus: &Bus,
+) -> Result<Publisher<StaticTransform>, StartError> {
+    let tf_static = bus.publisher::<StaticTransform>()?;
+    for st in &cfg.tf.statics {
+        match st.isometry() {
+            Ok(iso) => {
+                let msg = crate::tf::transform_msg(&st.parent, &st.child, &iso, 0, true);
+                tf_static.publish(&StaticTransform(msg))?;
+            }
+            Err(e) => tracing::error!(error = %e, "static transform not published"),
+        }
+    }
+    Ok(tf_static)
+}
+
+/// The field log, when `--log-dir` or `[log] dir` asks for one. Built (subscribed)
+/// before any reader starts, so the log misses nothing.
+fn spawn_recorder(
+    cfg: &Config,
+    opts: &RunOptions,
+    spawner: &Spawner,
+) -> Result<Option<Running>, StartError> {
+    let Some(dir) = opts.log_dir.clone().or_else(|| cfg.log.dir.clone()) else {
+        return Ok(None);
+    };
+    tracing::info!(dir = %dir.display(), "field log enabled");
+    let log_cfg = cfg.log.clone();
+    let r = spawner.spawn_component("recorder", None, move |cx| {
+        let wall_s = viwo_core::time::wall_clock_unix_s();
+        viwo_record::recorder::Recorder::new(cx.bus, log_cfg, &dir, cx.clock.clone(), wall_s)
+            .map_err(|e| e.to_string())
+    })?;
+    Ok(Some(r))
+}
+
+/// The device readers, the filter, the camera and the SLAM, as `cfg` and `mode` ask;
+/// with CAN in `--sim`, the simulated STM32 on the CAN interface too (stopped after
+/// its reader).
+fn spawn_components(
+    cfg: &Config,
+    mode: Mode,
+    opts: &RunOptions,
+    sim: Option<&SimSide>,
+    spawner: &Spawner,
+) -> Result<(Vec<Running>, Option<crate::can::SimCanDevice>), StartError> {
+    let mut threads = Vec::new();
+    let mut can_sim = None;
+    let readers = !opts.bus_input;
+    if !readers {
+        tracing::info!("bus input: no device readers; the filter and the SLAM read the bus");
+    }
+    let imu_port = sim.map(SimSide::imu_port).or_else(|| cfg.imu.port.clone());
+    if readers
+        && cfg.imu.enabled
+        && let Some(port) = imu_port
+    {
+        threads.push(spawn_imu(cfg, port, spawner)?);
+    }
+    if readers && cfg.stm32.enabled {
+        let port = sim
+            .map(SimSide::stm32_port)
+            .or_else(|| cfg.stm32.port.clone());
+        match (cfg.stm32.transport, port) {
+            (Stm32Transport::Serial, Some(port)) => threads.push(spawn_wheel(cfg, port, spawner)?),
+            (Stm32Transport::Can, _) => {
+                let (r, dev) = crate::can::spawn_wheel_can(cfg, mode, spawner)?;
+                threads.push(r);
+                can_sim = dev;
+            }
+            (Stm32Transport::Serial, None) => {}
+        }
+    }
+    if cfg.fusion.enabled {
+        threads.push(spawn_fusion(cfg, mode, spawner)?);
+    }
+    let camera = match mode {
+        Mode::Hardware => cfg.camera.enabled,
+        Mode::Sim => cfg.sim.camera_enabled,
+    };
+    match (readers && camera, sim) {
+        (true, None) => threads.push(crate::camera::spawn_camera(&cfg.camera, spawner)?),
+        (true, Some(s)) => threads.push(spawn_sim_camera(cfg, s.t0_ns(), spawner)?),
+        (false, _) => {}
+    }
+    if cfg.slam.enabled && (camera || opts.bus_input) {
+        threads.push(spawn_slam(cfg, spawner)?);
+    }
+    tracing::info!(
+        namespace = %cfg.bus.namespace,
+        mode = ?mode,
+        threads = threads.len(),
+        "viwod running"
+    );
+    Ok((threads, can_sim))
 }
 
 /// The serial connector of a device's reader thread.
@@ -260,184 +308,147 @@ fn serial_connector(
     })
 }
 
-fn spawn_imu(
-    cfg: &Config,
-    port: String,
-    clock: Arc<dyn Clock>,
-    stop: Arc<AtomicBool>,
-    hang: Option<DebugHang>,
-) -> Result<JoinHandle<()>, StartError> {
+fn spawn_imu(cfg: &Config, port: String, spawner: &Spawner) -> Result<Running, StartError> {
     let mut drv_cfg = cfg.imu.clone();
     drv_cfg.port = Some(port.clone());
-    let ns = cfg.bus.namespace.clone();
     let connector = serial_connector("imu", &port, drv_cfg.baud)?;
-    spawn_rt("viwod-imu", &cfg.realtime, "imu", move || {
-        let Some(bus) = open_bus("viwod-imu", &ns) else {
-            return;
-        };
-        match BusOutputs::<ImuSample>::new(&bus) {
-            Ok(out) => match Hi226Driver::new(drv_cfg, connector, clock.clone(), out) {
-                Ok(d) => drive(d, &bus, &*clock, &stop, hang.as_ref()),
-                Err(e) => tracing::error!(error = %e, "imu driver not started"),
-            },
-            Err(e) => tracing::error!(error = %e, "imu reader cannot create its publishers"),
-        }
+    spawner.spawn_component("imu", Some("imu"), move |cx| {
+        let out = BusOutputs::<ImuSample>::new(cx.bus).map_err(|e| e.to_string())?;
+        Hi226Driver::new(drv_cfg, connector, cx.clock.clone(), out).map_err(|e| e.to_string())
     })
 }
 
-fn spawn_wheel(
-    cfg: &Config,
-    port: String,
-    clock: Arc<dyn Clock>,
-    stop: Arc<AtomicBool>,
-    hang: Option<DebugHang>,
-) -> Result<JoinHandle<()>, StartError> {
+fn spawn_wheel(cfg: &Config, port: String, spawner: &Spawner) -> Result<Running, StartError> {
     let mut drv_cfg = cfg.stm32.clone();
     drv_cfg.port = Some(port.clone());
-    let ns = cfg.bus.namespace.clone();
     let connector = serial_connector("stm32", &port, drv_cfg.baud)?;
-    spawn_rt("viwod-wheel", &cfg.realtime, "wheel", move || {
-        let Some(bus) = open_bus("viwod-wheel", &ns) else {
-            return;
-        };
+    spawner.spawn_component("wheel", Some("wheel"), move |cx| {
         let limits = drv_cfg.commands;
-        match BusOutputs::<WheelSample>::new(&bus) {
-            Ok(out) => match Stm32Driver::new(drv_cfg, connector, clock.clone(), out) {
-                Ok(d) => {
-                    crate::wheel_cmd::drive_stm32(d, &bus, &clock, &stop, hang.as_ref(), limits);
-                }
-                Err(e) => tracing::error!(error = %e, "stm32 driver not started"),
-            },
-            Err(e) => tracing::error!(error = %e, "wheel reader cannot create its publishers"),
-        }
+        let out = BusOutputs::<WheelSample>::new(cx.bus).map_err(|e| e.to_string())?;
+        let commands = cx
+            .bus
+            .subscriber::<WheelCommandMsg>()
+            .map_err(|e| e.to_string())?;
+        let d = Stm32Driver::new(drv_cfg, connector, cx.clock.clone(), out)
+            .map_err(|e| e.to_string())?;
+        Ok(Commanded::new(d, commands, cx.clock.clone(), limits))
     })
 }
 
-fn spawn_fusion(
-    cfg: &Config,
-    mode: Mode,
-    clock: Arc<dyn Clock>,
-    stop: Arc<AtomicBool>,
-    hang: Option<DebugHang>,
-) -> Result<JoinHandle<()>, StartError> {
-    let ns = cfg.bus.namespace.clone();
-    let filter = cfg
-        .fusion_filter(mode)
-        .map_err(|message| StartError::Device {
-            device: "fusion",
-            message,
-        })?;
-    spawn_rt("viwod-fusion", &cfg.realtime, "fusion", move || {
-        let Some(bus) = open_bus("viwod-fusion", &ns) else {
-            return;
-        };
-        match crate::fusion_thread::FusionThread::new(&bus, &filter, clock.clone()) {
-            Ok(f) => drive(f, &bus, &*clock, &stop, hang.as_ref()),
-            Err(e) => tracing::error!(error = %e, "fusion not started"),
-        }
+fn spawn_fusion(cfg: &Config, mode: Mode, spawner: &Spawner) -> Result<Running, StartError> {
+    let filter = cfg.fusion_filter(mode)?;
+    spawner.spawn_component("fusion", Some("fusion"), move |cx| {
+        crate::fusion_thread::FusionThread::new(cx.bus, &filter, cx.clock.clone())
+            .map_err(|e| e.to_string())
     })
 }
 
-fn spawn_slam(
-    cfg: &Config,
-    clock: Arc<dyn Clock>,
-    stop: Arc<AtomicBool>,
-    hang: Option<DebugHang>,
-) -> Result<JoinHandle<()>, StartError> {
-    let ns = cfg.bus.namespace.clone();
+fn spawn_slam(cfg: &Config, spawner: &Spawner) -> Result<Running, StartError> {
     let slam_cfg = cfg.slam.clone();
     // The odometry gates the camera only where it carries the IMU (Slam::set_prior_gate).
     let prior_gate = cfg.fusion.filter.mode.uses_imu();
-    let t_base_cam = cfg.slam_base_cam().map_err(|message| StartError::Device {
-        device: "slam",
-        message,
-    })?;
+    let t_base_cam = cfg.slam_base_cam()?;
     // Not realtime: the SLAM must never delay the IMU reader or the filter.
-    spawn("viwod-slam", move || {
-        let Some(bus) = open_bus("viwod-slam", &ns) else {
-            return;
-        };
-        match crate::slam_thread::SlamThread::new(&bus, slam_cfg, t_base_cam, clock.clone()) {
-            Ok(s) => drive(
-                s.with_prior_gate(prior_gate),
-                &bus,
-                &*clock,
-                &stop,
-                hang.as_ref(),
-            ),
-            Err(e) => tracing::error!(error = %e, "slam not started"),
-        }
+    spawner.spawn_component("slam", None, move |cx| {
+        crate::slam_thread::SlamThread::new(cx.bus, slam_cfg, t_base_cam, cx.clock.clone())
+            .map(|s| s.with_prior_gate(prior_gate))
+            .map_err(|e| e.to_string())
     })
 }
 
-fn spawn_recorder(
-    cfg: &Config,
-    dir: PathBuf,
-    clock: Arc<dyn Clock>,
-    stop: Arc<AtomicBool>,
-) -> Result<JoinHandle<()>, StartError> {
-    let ns = cfg.bus.namespace.clone();
-    let log_cfg = cfg.log.clone();
-    // Subscribing happens before the readers start, so the log misses nothing.
-    let (tx, rx) = std::sync::mpsc::channel();
-    let h = spawn("viwod-recorder", move || {
-        let Some(bus) = open_bus("viwod-recorder", &ns) else {
-            let _ = tx.send(());
-            return;
-        };
-        let wall_s = viwo_core::time::wall_clock_unix_s();
-        let rec = viwo_record::recorder::Recorder::new(&bus, log_cfg, &dir, clock.clone(), wall_s);
-        let _ = tx.send(());
-        match rec {
-            Ok(r) => drive(r, &bus, &*clock, &stop, None),
-            Err(e) => tracing::error!(error = %e, dir = %dir.display(), "recorder not started"),
-        }
-    })?;
-    let _ = rx.recv_timeout(Duration::from_secs(5));
-    Ok(h)
-}
-
-fn spawn_sim_camera(
-    cfg: &Config,
-    clock: Arc<dyn Clock>,
-    t0_ns: u64,
-    stop: Arc<AtomicBool>,
-    hang: Option<DebugHang>,
-) -> Result<JoinHandle<()>, StartError> {
-    let ns = cfg.bus.namespace.clone();
+fn spawn_sim_camera(cfg: &Config, t0_ns: u64, spawner: &Spawner) -> Result<Running, StartError> {
     let sim = cfg.sim.clone();
-    spawn_rt("viwod-camera", &cfg.realtime, "camera", move || {
-        let setup = || -> Result<_, BusError> {
-            let bus = Bus::open("viwod-camera", &ns)?;
-            let frames = bus.publisher::<RgbdFrame>()?;
-            let info = bus.publisher::<CameraInfo>()?;
-            let health = bus.publisher::<DeviceHealth>()?;
-            Ok((bus, frames, info, health))
-        };
-        let (bus, frames, info, health) = match setup() {
-            Ok(p) => p,
-            Err(e) => {
-                tracing::error!(error = %e, "simulated camera cannot open the bus");
-                return;
-            }
-        };
+    spawner.spawn_component("camera", Some("camera"), move |cx| {
         let world = viwo_sim::world::World::named(sim.world_name());
-        let cam = crate::sim_camera::SimCamera::new(
+        crate::sim_camera::SimCamera::new(
             sim.camera,
             world,
             sim.motion(),
             sim.seed.wrapping_add(7),
-            clock.clone(),
+            cx.clock.clone(),
             t0_ns,
-            &frames,
-            &info,
-            &health,
-        );
-        match cam {
-            Ok(c) => drive(c, &bus, &*clock, &stop, hang.as_ref()),
-            Err(e) => tracing::error!(error = %e, "simulated camera not started"),
-        }
+            cx.bus,
+        )
+        .map_err(|e| e.to_string())
     })
+}
+
+/// The simulated devices of `--sim` and what the supervisor does for them: their truth
+/// onto `sim/truth`, fault requests from `viwo sim fault`.
+struct SimSide {
+    sim: Simulation,
+    _dir: Option<tempfile::TempDir>,
+    truth_rx: Receiver<Truth>,
+    truth_pub: Publisher<SimTruth>,
+    server: Server<SimCommand>,
+    motion: Arc<dyn Motion>,
+}
+
+impl SimSide {
+    fn start(
+        cfg: &Config,
+        opts: &RunOptions,
+        bus: &Bus,
+        clock: &Arc<dyn Clock>,
+    ) -> Result<SimSide, StartError> {
+        let (dir, tmp) = sim_dir(opts)?;
+        let (tx, truth_rx) = std::sync::mpsc::sync_channel::<Truth>(4096);
+        let sink = |tx: std::sync::mpsc::SyncSender<Truth>| -> TruthSink {
+            // Never block the device thread: drop truth if the supervisor lags.
+            Box::new(move |t: &Truth| {
+                let _ = tx.try_send(*t);
+            })
+        };
+        let sim = Simulation::start_with_sinks(
+            &cfg.sim,
+            &dir,
+            clock.clone(),
+            Some(sink(tx.clone())),
+            Some(sink(tx)),
+        )
+        .map_err(|source| StartError::Sim {
+            dir: dir.clone(),
+            source,
+        })?;
+        tracing::info!(
+            imu = %sim.imu.path().display(),
+            stm32 = %sim.stm32.path().display(),
+            "simulated devices started"
+        );
+        Ok(SimSide {
+            sim,
+            _dir: tmp,
+            truth_rx,
+            truth_pub: bus.publisher::<SimTruth>()?,
+            server: bus.server::<SimCommand>()?,
+            motion: cfg.sim.motion(),
+        })
+    }
+
+    fn imu_port(&self) -> String {
+        path_str(self.sim.imu.path())
+    }
+
+    fn stm32_port(&self) -> String {
+        path_str(self.sim.stm32.path())
+    }
+
+    fn t0_ns(&self) -> u64 {
+        self.sim.t0_ns
+    }
+
+    /// Publishes the truth that arrived, answers the fault requests waiting.
+    fn pump(&self) {
+        while let Ok(t) = self.truth_rx.try_recv() {
+            let msg = sim_truth(&t, &*self.motion, self.sim.t0_ns);
+            if let Err(e) = self.truth_pub.publish(&msg) {
+                tracing::debug!(error = %e, "sim truth not published");
+            }
+        }
+        if let Err(e) = self.server.serve(|cmd| apply_sim_command(&self.sim, cmd)) {
+            tracing::warn!(error = %e, "simulator control");
+        }
+    }
 }
 
 /// A private directory for the simulated devices' stable paths.
@@ -503,350 +514,6 @@ fn apply_sim_command(sim: &Simulation, cmd: &SimCommand) -> SimCommandAck {
     ack
 }
 
-/// Runs the daemon until `stop` is set (or `opts.duration` passes).
-pub fn run(
-    cfg: &Config,
-    mode: Mode,
-    opts: &RunOptions,
-    stop: Arc<AtomicBool>,
-) -> Result<RunSummary, StartError> {
-    let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
-    let t_start = clock.now_ns();
-    let bus = Bus::open("viwod", &cfg.bus.namespace)?;
-    let health_sub = bus.subscriber::<DeviceHealth>()?;
-    let threads_sub = bus.subscriber::<ThreadHealth>()?;
-    let system_pub = bus.publisher::<SystemHealth>()?;
-
-    let mut _sim_tmp = None;
-    let mut sim = None;
-    let mut truth_rx = None;
-    let (imu_port, stm32_port) = match mode {
-        Mode::Sim => {
-            let (dir, tmp) = sim_dir(opts)?;
-            _sim_tmp = tmp;
-            let (tx, rx) = std::sync::mpsc::sync_channel::<Truth>(4096);
-            let sink = |tx: std::sync::mpsc::SyncSender<Truth>| -> TruthSink {
-                // Never block the device thread: drop truth if the supervisor lags.
-                Box::new(move |t: &Truth| {
-                    let _ = tx.try_send(*t);
-                })
-            };
-            truth_rx = Some(rx);
-            let s = Simulation::start_with_sinks(
-                &cfg.sim,
-                &dir,
-                clock.clone(),
-                Some(sink(tx.clone())),
-                Some(sink(tx)),
-            )
-            .map_err(|source| StartError::Sim {
-                dir: dir.clone(),
-                source,
-            })?;
-            tracing::info!(
-                imu = %s.imu.path().display(),
-                stm32 = %s.stm32.path().display(),
-                "simulated devices started"
-            );
-            let ports = (path_str(s.imu.path()), path_str(s.stm32.path()));
-            sim = Some(s);
-            (Some(ports.0), Some(ports.1))
-        }
-        Mode::Hardware => (cfg.imu.port.clone(), cfg.stm32.port.clone()),
-    };
-    let (sim_sub, truth_pub) = match sim {
-        Some(_) => (
-            Some(bus.server::<SimCommand>()?),
-            Some(bus.publisher::<SimTruth>()?),
-        ),
-        None => (None, None),
-    };
-    let motion = cfg.sim.motion();
-    let t0_sim_ns = sim.as_ref().map(|s| s.t0_ns).unwrap_or(0);
-
-    // Before any thread starts, so that every thread's memory is locked too.
-    cfg.realtime.lock_memory();
-    let mut threads: Vec<(&'static str, JoinHandle<()>)> = Vec::new();
-    // The recorder starts first and stops last (own stop flag): it sees every sample.
-    let recorder_stop = Arc::new(AtomicBool::new(false));
-    let log_dir = opts.log_dir.clone().or_else(|| cfg.log.dir.clone());
-    let recorder = match log_dir {
-        Some(dir) => {
-            tracing::info!(dir = %dir.display(), "field log enabled");
-            Some(spawn_recorder(
-                cfg,
-                dir,
-                clock.clone(),
-                recorder_stop.clone(),
-            )?)
-        }
-        None => None,
-    };
-    if opts.bus_input {
-        tracing::info!("bus input: no device readers; the filter and the SLAM read the bus");
-    }
-    if cfg.imu.enabled
-        && !opts.bus_input
-        && let Some(port) = imu_port
-    {
-        threads.push((
-            "imu",
-            spawn_imu(
-                cfg,
-                port,
-                clock.clone(),
-                stop.clone(),
-                opts.debug_hang.clone(),
-            )?,
-        ));
-    }
-    if cfg.stm32.enabled && !opts.bus_input {
-        match (cfg.stm32.transport, stm32_port) {
-            (Stm32Transport::Serial, Some(port)) => {
-                threads.push((
-                    "wheel",
-                    spawn_wheel(
-                        cfg,
-                        port,
-                        clock.clone(),
-                        stop.clone(),
-                        opts.debug_hang.clone(),
-                    )?,
-                ));
-            }
-            (Stm32Transport::Can, _) => {
-                threads.push((
-                    "wheel",
-                    crate::can::spawn_wheel_can(
-                        cfg,
-                        mode,
-                        clock.clone(),
-                        stop.clone(),
-                        opts.debug_hang.clone(),
-                    )?,
-                ));
-            }
-            _ => {}
-        }
-    }
-    if cfg.fusion.enabled {
-        threads.push((
-            "fusion",
-            spawn_fusion(
-                cfg,
-                mode,
-                clock.clone(),
-                stop.clone(),
-                opts.debug_hang.clone(),
-            )?,
-        ));
-    }
-    if mode == Mode::Hardware && cfg.camera.enabled && !opts.bus_input {
-        threads.push((
-            "camera",
-            crate::camera::spawn_camera(
-                &cfg.camera,
-                &cfg.bus.namespace,
-                &cfg.realtime,
-                clock.clone(),
-                stop.clone(),
-                opts.debug_hang.clone(),
-            )?,
-        ));
-    }
-    if mode == Mode::Sim && cfg.sim.camera_enabled {
-        threads.push((
-            "camera",
-            spawn_sim_camera(
-                cfg,
-                clock.clone(),
-                t0_sim_ns,
-                stop.clone(),
-                opts.debug_hang.clone(),
-            )?,
-        ));
-    }
-    let camera_runs = opts.bus_input
-        || match mode {
-            Mode::Hardware => cfg.camera.enabled,
-            Mode::Sim => cfg.sim.camera_enabled,
-        };
-    if cfg.slam.enabled && camera_runs {
-        threads.push((
-            "slam",
-            spawn_slam(cfg, clock.clone(), stop.clone(), opts.debug_hang.clone())?,
-        ));
-    }
-    tracing::info!(
-        namespace = %cfg.bus.namespace,
-        mode = ?mode,
-        readers = threads.len(),
-        "viwod running"
-    );
-
-    // Static transforms, latched in the topic's history for late subscribers.
-    let tf_static = bus.publisher::<StaticTransform>()?;
-    for st in &cfg.tf.statics {
-        match st.isometry() {
-            Ok(iso) => {
-                let msg = crate::tf::transform_msg(&st.parent, &st.child, &iso, 0, true);
-                tf_static.publish(&StaticTransform(msg))?;
-            }
-            Err(e) => tracing::error!(error = %e, "static transform not published"),
-        }
-    }
-
-    let notifier = Notifier::from_env();
-    notifier.ready();
-    let watchdog_every_ns = notifier.watchdog().map(|w| w.as_nanos() as u64 / 2);
-    let mut next_watchdog = t_start;
-    let mut next_systemd_status = t_start;
-    let mut status = StatusLine::new(cfg.status.interval_s, t_start);
-    let mut latest: BTreeMap<u8, DeviceHealth> = BTreeMap::new();
-    let mut thread_latest: BTreeMap<String, ThreadHealth> = BTreeMap::new();
-    let end = opts.duration.map(|d| t_start + d.as_nanos() as u64);
-    let mut reported_dead = Vec::new();
-    let mut degraded_before: Vec<String> = Vec::new();
-    let mut healthy = true;
-    while !stop.load(Ordering::Relaxed) {
-        let now = clock.now_ns();
-        if end.is_some_and(|e| now >= e) {
-            break;
-        }
-        let _ = health_sub.wait(Duration::from_millis(100));
-        loop {
-            match health_sub.recv() {
-                Ok(Some(h)) => {
-                    latest.insert(h.device, h);
-                }
-                Ok(None) => break,
-                Err(e) => {
-                    tracing::warn!(error = %e, "health topic");
-                    break;
-                }
-            }
-        }
-        while let Ok(Some(t)) = threads_sub.recv() {
-            thread_latest.insert(t.name.as_str().to_string(), t);
-        }
-        if let (Some(rx), Some(p)) = (&truth_rx, &truth_pub) {
-            while let Ok(t) = rx.try_recv() {
-                let msg = sim_truth(&t, &*motion, t0_sim_ns);
-                if let Err(e) = p.publish(&msg) {
-                    tracing::debug!(error = %e, "sim truth not published");
-                }
-            }
-        }
-        if let (Some(s), Some(server)) = (&sim, &sim_sub)
-            && let Err(e) = server.serve(|cmd| apply_sim_command(s, cmd))
-        {
-            tracing::warn!(error = %e, "simulator control");
-        }
-        for (name, t) in &threads {
-            if t.is_finished() && !reported_dead.contains(name) {
-                reported_dead.push(*name);
-                tracing::error!(thread = name, "reader thread ended unexpectedly");
-            }
-        }
-        let now = clock.now_ns();
-        if let Some(line) = status.poll(now, latest.values()) {
-            if opts.bus_input && latest.is_empty() {
-                tracing::info!(
-                    target: "viwod::status",
-                    "bus input: no device readers here; the filter and the SLAM read what \
-                     another process publishes (viwo replay)"
-                );
-            } else {
-                tracing::info!(target: "viwod::status", "{line}");
-            }
-        }
-        if now >= next_systemd_status {
-            next_systemd_status = now + 1_000_000_000;
-            // hand the latched static transforms to subscribers that joined since
-            if let Err(e) = tf_static.update_connections() {
-                tracing::debug!(error = %e, "tf_static");
-            }
-            let degraded = crate::status::degraded(latest.values());
-            for d in &degraded {
-                if !degraded_before.contains(d) {
-                    tracing::warn!(device = %d, "device degraded");
-                }
-            }
-            for d in &degraded_before {
-                if !degraded.contains(d) {
-                    tracing::info!(device = %d, "device recovered");
-                }
-            }
-            let line = crate::status::format_line(latest.values());
-            let text = if degraded.is_empty() {
-                line
-            } else {
-                format!("DEGRADED ({}): {line}", degraded.join(", "))
-            };
-            degraded_before = degraded;
-            notifier.status(&text);
-            let stuck = readers_stuck(&threads, &thread_latest, now);
-            let mut sys = SystemHealth {
-                t_host_ns: now,
-                uptime_s: clock.secs_since(t_start),
-                threads_total: threads.len() as u32,
-                threads_alive: (threads.len() - stuck.len()) as u32,
-                devices_total: latest.len() as u32,
-                devices_streaming: latest
-                    .values()
-                    .filter(|h| h.link_state() == viwo_bus::LinkState::Streaming)
-                    .count() as u32,
-                healthy: u8::from(healthy && stuck.is_empty()),
-                sim: u8::from(mode == Mode::Sim),
-                ..Default::default()
-            };
-            sys.set_status(&text);
-            if let Err(e) = system_pub.publish(&sys) {
-                tracing::debug!(error = %e, "system health");
-            }
-        }
-        // Ping the watchdog only while every reader thread runs and reports: a thread
-        // stuck anywhere stops its health reports, systemd then restarts the service.
-        if let Some(every) = watchdog_every_ns
-            && now >= next_watchdog
-        {
-            let stuck = readers_stuck(&threads, &thread_latest, now);
-            healthy = stuck.is_empty();
-            if stuck.is_empty() {
-                notifier.watchdog_ping();
-                next_watchdog = now + every;
-            } else if now >= next_watchdog + every {
-                tracing::error!(threads = ?stuck, "reader threads stopped reporting; withholding the watchdog ping");
-                next_watchdog = now + every;
-            }
-        }
-    }
-    tracing::info!("shutting down");
-    notifier.stopping();
-    stop.store(true, Ordering::SeqCst);
-    for (name, t) in threads {
-        if t.join().is_err() {
-            tracing::error!(thread = name, "reader thread panicked");
-        }
-    }
-    if let Some(r) = recorder {
-        recorder_stop.store(true, Ordering::SeqCst);
-        if r.join().is_err() {
-            tracing::error!("recorder thread panicked");
-        }
-    }
-    // Final health reports from the stopped drivers.
-    while let Ok(Some(h)) = health_sub.recv() {
-        latest.insert(h.device, h);
-    }
-    drop(sim);
-    let secs = clock.secs_since(t_start);
-    Ok(RunSummary {
-        health: latest.into_values().collect(),
-        secs,
-    })
-}
-
 /// The bus message for one simulated sample's truth.
 fn sim_truth(t: &Truth, motion: &dyn Motion, t0_ns: u64) -> SimTruth {
     let (t_true_s, device, raw) = match t {
@@ -875,27 +542,6 @@ fn sim_truth(t: &Truth, motion: &dyn Motion, t0_ns: u64) -> SimTruth {
         }
     }
     m
-}
-
-/// A reader that has not reported health for this long is considered stuck.
-const STUCK_AFTER_NS: u64 = 3_000_000_000;
-
-/// Names of threads that ended or stopped reporting their liveness.
-fn readers_stuck(
-    threads: &[(&'static str, JoinHandle<()>)],
-    latest: &BTreeMap<String, ThreadHealth>,
-    now: u64,
-) -> Vec<&'static str> {
-    threads
-        .iter()
-        .filter(|(name, t)| {
-            let fresh = latest
-                .get(*name)
-                .is_some_and(|h| now.saturating_sub(h.t_host_ns) < STUCK_AFTER_NS);
-            t.is_finished() || !fresh
-        })
-        .map(|(n, _)| *n)
-        .collect()
 }
 
 fn path_str(p: &Path) -> String {

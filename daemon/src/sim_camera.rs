@@ -6,7 +6,8 @@
 use std::sync::Arc;
 
 use viwo_bus::{
-    CameraInfo, ColorFormat, DeviceHealth, DeviceKind, FixedName, LinkState, Publisher, RgbdFrame,
+    Bus, CameraInfo, ColorFormat, DeviceHealth, DeviceKind, FixedName, LinkState, Publisher,
+    RgbdFrame,
 };
 use viwo_core::component::{Component, Progress};
 use viwo_core::time::Clock;
@@ -29,7 +30,7 @@ pub enum SimCameraError {
 }
 
 /// The simulated camera as a component.
-pub struct SimCamera<'a> {
+pub struct SimCamera {
     renderer: Renderer,
     world: World,
     motion: Arc<dyn Motion>,
@@ -37,18 +38,18 @@ pub struct SimCamera<'a> {
     clock: Arc<dyn Clock>,
     t0_ns: u64,
     next_index: u64,
-    frames: &'a Publisher<RgbdFrame>,
-    info: &'a Publisher<CameraInfo>,
-    health_pub: &'a Publisher<DeviceHealth>,
+    frames: Publisher<RgbdFrame>,
+    info: Publisher<CameraInfo>,
+    health_pub: Publisher<DeviceHealth>,
     health: HealthTracker,
     published: u64,
     dropped: u64,
     next_info_ns: u64,
 }
 
-impl<'a> SimCamera<'a> {
-    /// A camera rendering `world` along `motion`, time 0 at host `t0_ns`.
-    #[allow(clippy::too_many_arguments)]
+impl SimCamera {
+    /// A camera rendering `world` along `motion`, time 0 at host `t0_ns`, publishing on
+    /// `bus`.
     pub fn new(
         cfg: CameraSimConfig,
         world: World,
@@ -56,9 +57,7 @@ impl<'a> SimCamera<'a> {
         seed: u64,
         clock: Arc<dyn Clock>,
         t0_ns: u64,
-        frames: &'a Publisher<RgbdFrame>,
-        info: &'a Publisher<CameraInfo>,
-        health_pub: &'a Publisher<DeviceHealth>,
+        bus: &Bus,
     ) -> Result<Self, SimCameraError> {
         let now = clock.now_ns();
         Ok(SimCamera {
@@ -69,9 +68,9 @@ impl<'a> SimCamera<'a> {
             clock,
             t0_ns,
             next_index: 0,
-            frames,
-            info,
-            health_pub,
+            frames: bus.publisher()?,
+            info: bus.publisher()?,
+            health_pub: bus.publisher()?,
             health: HealthTracker::new(DeviceKind::Camera, 1_000_000_000, now),
             published: 0,
             dropped: 0,
@@ -121,7 +120,7 @@ impl<'a> SimCamera<'a> {
     }
 }
 
-impl Component for SimCamera<'_> {
+impl Component for SimCamera {
     type Error = SimCameraError;
 
     fn name(&self) -> &str {

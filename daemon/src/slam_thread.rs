@@ -200,11 +200,7 @@ impl SlamThread {
         clock: Arc<dyn Clock>,
     ) -> Result<Self, SlamThreadError> {
         if let Some(p) = cfg.validate().into_iter().next() {
-            return Err(SlamError::Config {
-                key: p.key,
-                message: p.message,
-            }
-            .into());
+            return Err(SlamError::Config(p).into());
         }
         Ok(SlamThread {
             cfg,
@@ -469,7 +465,7 @@ impl Component for SlamThread {
     }
 
     fn is_fatal(&self, err: &SlamThreadError) -> bool {
-        matches!(err, SlamThreadError::Slam(SlamError::Config { .. }))
+        matches!(err, SlamThreadError::Slam(SlamError::Config(_)))
     }
 }
 

@@ -68,27 +68,6 @@ pub fn format_line<'a>(health: impl Iterator<Item = &'a DeviceHealth>) -> String
     s
 }
 
-/// Devices that are not streaming fresh samples (`imu stalled`, `wheel disconnected`,
-/// `imu stale 1.2 s`), for the log and the systemd STATUS line.
-pub fn degraded<'a>(health: impl Iterator<Item = &'a DeviceHealth>) -> Vec<String> {
-    health
-        .filter_map(|h| {
-            let name = h.kind().name();
-            let state = h.link_state();
-            if state != viwo_bus::LinkState::Streaming {
-                Some(format!("{name} {}", state.name()))
-            } else if h.last_sample_age_ns != u64::MAX && h.last_sample_age_ns > 500_000_000 {
-                Some(format!(
-                    "{name} stale {:.1} s",
-                    h.last_sample_age_ns as f64 / 1e9
-                ))
-            } else {
-                None
-            }
-        })
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

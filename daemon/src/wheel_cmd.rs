@@ -155,30 +155,6 @@ where
     }
 }
 
-/// Runs an STM32 driver (serial or CAN) with the command path in front of it; without
-/// a `wheel_cmd` subscription (bus error) it runs the driver alone and says so.
-pub(crate) fn drive_stm32<D>(
-    driver: D,
-    bus: &viwo_bus::Bus,
-    clock: &Arc<dyn Clock>,
-    stop: &std::sync::atomic::AtomicBool,
-    hang: Option<&crate::run::DebugHang>,
-    limits: CommandLimits,
-) where
-    D: Component<Error = DriverError> + WheelCommandSink,
-{
-    match bus.subscriber::<WheelCommandMsg>() {
-        Ok(cmds) => {
-            let d = Commanded::new(driver, cmds, clock.clone(), limits);
-            crate::run::drive(d, bus, &**clock, stop, hang);
-        }
-        Err(e) => {
-            tracing::error!(error = %e, "wheel_cmd not subscribed: motor commands are off");
-            crate::run::drive(driver, bus, &**clock, stop, hang);
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -703,31 +703,13 @@ impl Extrinsic {
     }
 }
 
-/// One configuration problem: the dotted key (relative to `[fusion]`) and what is wrong.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
-pub struct ConfigProblem {
-    /// Dotted key path, e.g. `wheel.track_width_m`.
-    pub key: String,
-    /// What is wrong and what is allowed.
-    pub message: String,
-}
-
-impl fmt::Display for ConfigProblem {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}: {}", self.key, self.message)
-    }
-}
+pub use viwo_core::config::ConfigProblem;
 
 impl FusionConfig {
     /// Every semantic problem (ranges, contradictions) with its key path. Pure.
     pub fn validate(&self) -> Vec<ConfigProblem> {
         let mut out = Vec::new();
-        let mut bad = |key: &str, message: String| {
-            out.push(ConfigProblem {
-                key: key.to_string(),
-                message,
-            })
-        };
+        let mut bad = |key: &str, message: String| out.push(ConfigProblem::new(key, message));
         let positive = [
             ("gravity_m_s2", self.gravity_m_s2),
             ("history_s", self.history_s),

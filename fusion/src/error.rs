@@ -7,7 +7,7 @@ use crate::types::{MeasurementKind, RejectReason};
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum FusionError {
     /// The configuration has problems (every one is listed, with its key).
-    #[error("invalid fusion configuration: {}", list(.0))]
+    #[error("invalid fusion configuration: {}", viwo_core::config::join(.0))]
     InvalidConfig(Vec<ConfigProblem>),
     /// An offline input is unusable (empty IMU stream, ...).
     #[error("{what}: {reason}")]
@@ -24,13 +24,6 @@ impl FusionError {
     pub fn is_retryable(&self) -> bool {
         false
     }
-}
-
-fn list(p: &[ConfigProblem]) -> String {
-    p.iter()
-        .map(|p| p.to_string())
-        .collect::<Vec<_>>()
-        .join("; ")
 }
 
 /// A sample or measurement the filter did not take. Counted in the health report; the

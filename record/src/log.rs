@@ -11,6 +11,7 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
+use viwo_core::config::ConfigProblem;
 
 use crate::ros::Schema;
 
@@ -147,50 +148,56 @@ impl Default for LogConfig {
 
 impl LogConfig {
     /// Every problem, with key paths under `prefix` (e.g. `log`).
-    pub fn validate(&self, prefix: &str) -> Vec<(String, String)> {
+    pub fn validate(&self, prefix: &str) -> Vec<ConfigProblem> {
         let mut out = Vec::new();
         let mut pos = |k: &str, v: f64| {
             if !(v > 0.0 && v.is_finite()) {
-                out.push((format!("{prefix}.{k}"), format!("must be > 0, got {v}")));
+                out.push(ConfigProblem::new(
+                    format!("{prefix}.{k}"),
+                    format!("must be > 0, got {v}"),
+                ));
             }
         };
         pos("split_size_mib", self.split_size_mib);
         pos("split_duration_s", self.split_duration_s);
         if !(self.max_total_mib >= 0.0 && self.max_total_mib.is_finite()) {
-            out.push((
+            out.push(ConfigProblem::new(
                 format!("{prefix}.max_total_mib"),
-                "must be ≥ 0 (0 = no cap)".into(),
+                "must be ≥ 0 (0 = no cap)",
             ));
         }
         if !(self.min_free_mib >= 0.0 && self.min_free_mib.is_finite()) {
-            out.push((format!("{prefix}.min_free_mib"), "must be ≥ 0".into()));
+            out.push(ConfigProblem::new(
+                format!("{prefix}.min_free_mib"),
+                "must be ≥ 0",
+            ));
         }
         if !(self.camera_max_hz >= 0.0 && self.camera_max_hz.is_finite()) {
-            out.push((
+            out.push(ConfigProblem::new(
                 format!("{prefix}.camera_max_hz"),
                 format!("must be ≥ 0 (0 = every frame), got {}", self.camera_max_hz),
             ));
         }
         if !(self.odom_max_hz >= 0.0 && self.odom_max_hz.is_finite()) {
-            out.push((
+            out.push(ConfigProblem::new(
                 format!("{prefix}.odom_max_hz"),
                 format!("must be ≥ 0 (0 = every sample), got {}", self.odom_max_hz),
             ));
         }
         if !(1..=100).contains(&self.jpeg_quality) {
-            out.push((
+            out.push(ConfigProblem::new(
                 format!("{prefix}.jpeg_quality"),
                 format!("must be 1..=100, got {}", self.jpeg_quality),
             ));
         }
         let cam = self.camera_max_total_mib;
         if !(cam >= 0.0 && cam.is_finite()) {
-            out.push((
+            out.push(ConfigProblem::new(
                 format!("{prefix}.camera_max_total_mib"),
-                "must be ≥ 0".into(),
+                "must be ≥ 0",
             ));
         } else if self.max_total_mib > 0.0 && cam >= self.max_total_mib {
-            out.push((
+            out.push(ConfigProblem::new(
                 format!("{prefix}.camera_max_total_mib"),
                 format!(
                     "{cam} MiB leaves nothing of max_total_mib = {} MiB for the IMU, wheel, \
@@ -200,7 +207,7 @@ impl LogConfig {
             ));
         }
         if self.chunk_flush_ms == 0 || self.chunk_flush_ms > 1000 {
-            out.push((
+            out.push(ConfigProblem::new(
                 format!("{prefix}.chunk_flush_ms"),
                 format!(
                     "must be 1..=1000 (at most 1 s of data lost on a crash), got {}",
@@ -941,7 +948,7 @@ mod tests {
             split_size_mib: 0.0,
             ..Default::default()
         };
-        let keys: Vec<_> = c.validate("log").into_iter().map(|p| p.0).collect();
+        let keys: Vec<_> = c.validate("log").into_iter().map(|p| p.key).collect();
         assert_eq!(keys, vec!["log.split_size_mib", "log.chunk_flush_ms"]);
         let c = LogConfig {
             camera_max_hz: f64::NAN,
@@ -950,7 +957,7 @@ mod tests {
             camera_max_total_mib: 30_000.0,
             ..Default::default()
         };
-        let keys: Vec<_> = c.validate("log").into_iter().map(|p| p.0).collect();
+        let keys: Vec<_> = c.validate("log").into_iter().map(|p| p.key).collect();
         assert_eq!(
             keys,
             vec![

@@ -156,11 +156,12 @@ impl SimConfig {
     }
 
     /// `repeat` asked of a run that does not come back to its start.
-    pub fn repeat_problem(&self) -> Option<String> {
+    pub fn repeat_problem(&self) -> Option<viwo_core::ConfigProblem> {
         let run = self.trajectory.run()?;
         (self.repeat && run.path_repeating().is_none()).then(|| {
-            format!(
-                "{run} ends away from its start and cannot repeat (loop-room and twin-rooms can)"
+            viwo_core::ConfigProblem::new(
+                "sim.repeat",
+                format!("{run} ends away from its start and cannot repeat (loop-room and twin-rooms can)"),
             )
         })
     }

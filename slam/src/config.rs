@@ -130,31 +130,13 @@ impl Default for SlamConfig {
     }
 }
 
-/// One configuration problem: dotted key under `[slam]` and what is wrong.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ConfigProblem {
-    /// Key path, e.g. `tracking.min_inliers`.
-    pub key: String,
-    /// What is wrong.
-    pub message: String,
-}
-
-impl std::fmt::Display for ConfigProblem {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}: {}", self.key, self.message)
-    }
-}
+pub use viwo_core::config::ConfigProblem;
 
 impl SlamConfig {
     /// Every problem, with its key path. Pure.
     pub fn validate(&self) -> Vec<ConfigProblem> {
         let mut out = Vec::new();
-        let mut bad = |k: &str, m: &str| {
-            out.push(ConfigProblem {
-                key: k.to_string(),
-                message: m.to_string(),
-            })
-        };
+        let mut bad = |k: &str, m: &str| out.push(ConfigProblem::new(k, m));
         if self.mode == SlamMode::Localization && self.map_db.is_none() {
             bad(
                 "map_db",
@@ -212,8 +194,8 @@ impl SlamConfig {
                 "must be ≤ 32 (0 = off; the adjustment is dense in the keyframes)",
             );
         }
-        for (k, m) in self.dense.problems() {
-            bad(k, m);
+        for p in self.dense.problems() {
+            bad(&p.key, &p.message);
         }
         let l = &self.loop_closure;
         if !(l.threshold > 0.0 && l.threshold < 1.0) {

@@ -18,6 +18,7 @@ use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector
 use serde::{Deserialize, Serialize};
 
 use crate::camera::Intrinsics;
+use viwo_core::config::ConfigProblem;
 
 /// `[slam.dense]`: dense alignment when feature tracking fails.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -65,26 +66,38 @@ impl Default for DenseConfig {
 
 impl DenseConfig {
     /// Problems as `(key under [slam.dense], message)`.
-    pub fn problems(&self) -> Vec<(&'static str, &'static str)> {
+    pub fn problems(&self) -> Vec<ConfigProblem> {
         let mut out = Vec::new();
         if self.coarsest_level > 5 || self.finest_level > self.coarsest_level {
-            out.push((
+            out.push(ConfigProblem::new(
                 "dense.coarsest_level",
                 "needs finest_level ≤ coarsest_level ≤ 5",
             ));
         }
         if self.max_iterations == 0 || self.max_iterations > 100 {
-            out.push(("dense.max_iterations", "must be 1..=100"));
+            out.push(ConfigProblem::new(
+                "dense.max_iterations",
+                "must be 1..=100",
+            ));
         }
         if self.max_points < 100 || self.max_points > 1_000_000 {
-            out.push(("dense.max_points", "must be 100..=1000000"));
+            out.push(ConfigProblem::new(
+                "dense.max_points",
+                "must be 100..=1000000",
+            ));
         }
         if !(self.min_gradient.is_finite() && self.min_gradient >= 0.0 && self.min_gradient < 255.0)
         {
-            out.push(("dense.min_gradient", "must be in [0, 255)"));
+            out.push(ConfigProblem::new(
+                "dense.min_gradient",
+                "must be in [0, 255)",
+            ));
         }
         if !(self.min_inlier_fraction > 0.0 && self.min_inlier_fraction <= 1.0) {
-            out.push(("dense.min_inlier_fraction", "must be in (0, 1]"));
+            out.push(ConfigProblem::new(
+                "dense.min_inlier_fraction",
+                "must be in (0, 1]",
+            ));
         }
         out
     }
@@ -654,7 +667,7 @@ mod tests {
             min_gradient: f64::NAN,
             ..DenseConfig::default()
         };
-        let keys: Vec<_> = bad.problems().into_iter().map(|(k, _)| k).collect();
+        let keys: Vec<_> = bad.problems().into_iter().map(|p| p.key).collect();
         assert_eq!(keys, ["dense.coarsest_level", "dense.min_gradient"]);
         let cfg = crate::SlamConfig {
             dense: bad,

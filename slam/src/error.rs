@@ -26,13 +26,8 @@ pub enum SlamError {
     #[error("vocabulary: {0}")]
     Vocabulary(String),
     /// A configuration value is invalid.
-    #[error("slam config: {key}: {message}")]
-    Config {
-        /// Dotted key path under `[slam]`.
-        key: String,
-        /// What is wrong.
-        message: String,
-    },
+    #[error("slam config: {0}")]
+    Config(viwo_core::config::ConfigProblem),
     /// Camera parameters or a frame do not fit.
     #[error("camera: {0}")]
     Camera(String),

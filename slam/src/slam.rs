@@ -344,10 +344,7 @@ impl Slam {
         clock: Option<Arc<dyn Clock>>,
     ) -> Result<Slam, SlamError> {
         if let Some(p) = cfg.validate().into_iter().next() {
-            return Err(SlamError::Config {
-                key: p.key,
-                message: p.message,
-            });
+            return Err(SlamError::Config(p));
         }
         if !k.is_valid() {
             return Err(SlamError::Camera(format!("unusable intrinsics {k:?}")));

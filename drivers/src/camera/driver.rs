@@ -40,10 +40,10 @@ impl CameraSettings {
     pub fn problems(&self) -> Vec<ConfigProblem> {
         let mut p = self.link.problems();
         if !(self.fps.is_finite() && self.fps > 0.0 && self.fps <= 1000.0) {
-            p.push(ConfigProblem {
-                key: "fps".into(),
-                message: format!("{} is not a frame rate (0 < fps ≤ 1000)", self.fps),
-            });
+            p.push(ConfigProblem::new(
+                "fps",
+                format!("{} is not a frame rate (0 < fps ≤ 1000)", self.fps),
+            ));
         }
         p
     }

@@ -128,27 +128,8 @@ impl FrameOutputs for FrameBuffer {
     }
 }
 
-/// One problem in a camera configuration, with its key relative to the camera's section.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ConfigProblem {
-    /// Key path below the section (`width`, `link.reconnect_max_ms`).
-    pub key: String,
-    /// What is wrong and what would be right.
-    pub message: String,
-}
-
-impl std::fmt::Display for ConfigProblem {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}: {}", self.key, self.message)
-    }
-}
-
-fn join_problems(p: &[ConfigProblem]) -> String {
-    p.iter()
-        .map(ToString::to_string)
-        .collect::<Vec<_>>()
-        .join("; ")
-}
+pub use viwo_core::config::ConfigProblem;
+use viwo_core::config::join as join_problems;
 
 /// Errors of the camera drivers. They name the device and what to check;
 /// [`CameraError::is_retryable`] says whether reopening later can help.
@@ -261,12 +242,8 @@ impl CameraLinkSettings {
     /// Every problem, keys below `link.`.
     pub fn problems(&self) -> Vec<ConfigProblem> {
         let mut p = Vec::new();
-        let mut bad = |key: &str, message: &str| {
-            p.push(ConfigProblem {
-                key: format!("link.{key}"),
-                message: message.to_string(),
-            })
-        };
+        let mut bad =
+            |key: &str, message: &str| p.push(ConfigProblem::new(format!("link.{key}"), message));
         if self.stall_timeout_ms == 0 {
             bad("stall_timeout_ms", "must be > 0");
         }

@@ -73,30 +73,30 @@ impl D435Config {
     pub fn problems(&self) -> Vec<ConfigProblem> {
         let mut p = Vec::new();
         if !matches!((self.width, self.height), (640, 480) | (848, 480)) {
-            p.push(ConfigProblem {
-                key: "width".into(),
-                message: format!(
+            p.push(ConfigProblem::new(
+                "width",
+                format!(
                     "{}x{} is not a D435 color+depth mode viwo carries: use 640x480 or 848x480",
                     self.width, self.height
                 ),
-            });
+            ));
         }
         if ![6, 15, 30, 60].contains(&self.fps) {
-            p.push(ConfigProblem {
-                key: "fps".into(),
-                message: format!(
+            p.push(ConfigProblem::new(
+                "fps",
+                format!(
                     "{} is not a D435 rate for these sizes (6, 15, 30, 60)",
                     self.fps
                 ),
-            });
+            ));
         }
         if let Some(s) = &self.serial
             && (s.is_empty() || s.contains('\0'))
         {
-            p.push(ConfigProblem {
-                key: "serial".into(),
-                message: "must be the camera's serial number (`rs-enumerate-devices -s`)".into(),
-            });
+            p.push(ConfigProblem::new(
+                "serial",
+                "must be the camera's serial number (`rs-enumerate-devices -s`)",
+            ));
         }
         p.extend(self.driver_settings().problems());
         p

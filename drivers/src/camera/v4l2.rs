@@ -181,12 +181,7 @@ impl V4l2Config {
     /// Every problem in the section (keys relative to it), empty if it can work.
     pub fn problems(&self) -> Vec<ConfigProblem> {
         let mut p = Vec::new();
-        let mut bad = |key: &str, message: String| {
-            p.push(ConfigProblem {
-                key: key.into(),
-                message,
-            })
-        };
+        let mut bad = |key: &str, message: String| p.push(ConfigProblem::new(key, message));
         if self.device.is_empty() {
             bad(
                 "device",
