@@ -1,8 +1,10 @@
 #!/usr/bin/env python3
 """Read a viwo field log with the Python MCAP tools the ROS/Foxglove world uses.
 
-Decodes every message of every channel with `mcap-ros2-support` (from the ros2msg
-schemas stored in the file) and prints one JSON object on stdout:
+Decodes every message of every channel: CDR with `mcap-ros2-support` (from the ros2msg
+schemas stored in the file), the JSON channels (bus topics without a ROS 2 message,
+`/viwo/<topic>`) with the json module; a message that does not decode fails the run.
+Prints one JSON object on stdout:
 
   {"topics": {"/imu": {"count": N, "schema": "sensor_msgs/msg/Imu"}, ...},
    "imu": [[stamp_ns, gx, gy, gz, ax, ay, az], ...],       # every /imu message
@@ -51,6 +53,7 @@ def image_kind(data: bytes) -> str:
 def main() -> int:
     try:
         from mcap.reader import make_reader
+        from mcap.decoder import DecoderFactory as McapDecoderFactory
         from mcap_ros2.decoder import DecoderFactory
     except ImportError as e:  # pragma: no cover - setup problem
         print(f"check_mcap: {e}; pip install mcap mcap-ros2-support", file=sys.stderr)
@@ -58,14 +61,22 @@ def main() -> int:
     if len(sys.argv) != 2:
         print(__doc__, file=sys.stderr)
         return 2
+    class JsonDecoderFactory(McapDecoderFactory):
+        def decoder_for(self, message_encoding, schema):
+            if message_encoding != "json" or schema is None or schema.encoding != "jsonschema":
+                return None
+            return lambda data: json.loads(bytes(data))
+
     topics = {}
     imu = []
     images = {}
     with open(sys.argv[1], "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        reader = make_reader(f, decoder_factories=[DecoderFactory(), JsonDecoderFactory()])
         for schema, channel, message, decoded in reader.iter_decoded_messages():
             t = topics.setdefault(channel.topic, {"count": 0, "schema": schema.name})
             t["count"] += 1
+            if channel.message_encoding == "json":
+                t["fields"] = sorted(decoded)
             if channel.topic == "/imu":
                 s = decoded.header.stamp
                 g = decoded.angular_velocity

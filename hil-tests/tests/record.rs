@@ -44,6 +44,8 @@ fn python() -> Option<PathBuf> {
 /// What scripts/check_mcap.py reads from a log.
 struct PyLog {
     counts: BTreeMap<String, u64>,
+    /// Per JSON channel: the field names of its messages.
+    fields: BTreeMap<String, Vec<String>>,
     imu: Vec<[f64; 7]>,
     /// Per CompressedImage topic: format and the kinds its headers declare, counted.
     images: serde_json::Value,
@@ -82,8 +84,21 @@ fn read_with_python(py: &Path, file: &Path) -> PyLog {
             [a[0], a[1], a[2], a[3], a[4], a[5], a[6]]
         })
         .collect();
+    let fields = v["topics"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .filter_map(|(k, t)| {
+            let f = t["fields"].as_array()?;
+            Some((
+                k.clone(),
+                f.iter().map(|x| x.as_str().unwrap().to_string()).collect(),
+            ))
+        })
+        .collect();
     PyLog {
         counts,
+        fields,
         imu,
         images: v["images"].clone(),
     }
@@ -231,6 +246,23 @@ fn a_recording_is_read_by_python_mcap_with_the_published_counts_and_values() {
         assert!(
             log.counts.get(topic).copied().unwrap_or(0) > 0,
             "{topic} recorded"
+        );
+    }
+    // Every bus topic without a ROS 2 message is in the log too, as JSON that decodes
+    // to the message's fields (the daemon publishes each of them at 1 Hz or more).
+    let json = viwo_record::recorder::json_channels();
+    assert!(json.len() >= 4, "{json:?}");
+    for (name, ch) in json {
+        let n = log.counts.get(ch.topic).copied().unwrap_or(0);
+        assert!(
+            n as f64 >= 0.5 * secs as f64,
+            "{name}: {n} messages on {}",
+            ch.topic
+        );
+        let fields = &log.fields[ch.topic];
+        assert!(
+            fields.iter().any(|f| f == "t_host_ns"),
+            "{name}: fields {fields:?}"
         );
     }
     // decoded IMU values equal the published ones, bit for bit (CDR keeps f64); the

@@ -315,6 +315,36 @@ pub struct ChannelSpec {
     pub schema: fn() -> Schema,
     /// Which files it goes to.
     pub class: LogClass,
+    /// How its messages are encoded.
+    pub encoding: Encoding,
+}
+
+/// How a channel's messages are encoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Encoding {
+    /// ROS 2 CDR with a `ros2msg` schema (what ROS tools and Foxglove decode natively).
+    Cdr,
+    /// JSON with a `jsonschema` schema: the bus message's own fields, for a topic that
+    /// has no ROS 2 message (Foxglove plots its fields; `viwo log` reads it back).
+    Json,
+}
+
+impl Encoding {
+    /// The MCAP message encoding.
+    pub fn message_encoding(self) -> &'static str {
+        match self {
+            Encoding::Cdr => "cdr",
+            Encoding::Json => "json",
+        }
+    }
+
+    /// The MCAP schema encoding.
+    pub fn schema_encoding(self) -> &'static str {
+        match self {
+            Encoding::Cdr => "ros2msg",
+            Encoding::Json => "jsonschema",
+        }
+    }
 }
 
 /// Lets samples through at most `hz` by their stamps (0 = all), with a tenth of a
@@ -684,7 +714,11 @@ impl LogWriter {
                     None => {
                         let id = f
                             .writer
-                            .add_schema(schema.name, "ros2msg", schema.text.as_bytes())
+                            .add_schema(
+                                schema.name,
+                                channel.encoding.schema_encoding(),
+                                schema.text.as_bytes(),
+                            )
                             .map_err(|e| err(e.to_string()))?;
                         f.schemas.insert(schema.name, id);
                         id
@@ -692,7 +726,12 @@ impl LogWriter {
                 };
                 let id = f
                     .writer
-                    .add_channel(schema_id, channel.topic, "cdr", &BTreeMap::new())
+                    .add_channel(
+                        schema_id,
+                        channel.topic,
+                        channel.encoding.message_encoding(),
+                        &BTreeMap::new(),
+                    )
                     .map_err(|e| err(e.to_string()))?;
                 f.channels.insert(channel.topic, id);
                 id
@@ -842,11 +881,13 @@ mod tests {
         topic: "/imu",
         schema: crate::ros::imu_schema,
         class: LogClass::Core,
+        encoding: Encoding::Cdr,
     };
     const CAMERA: ChannelSpec = ChannelSpec {
         topic: "/camera/color/image_raw/compressed",
         schema: crate::compressed::compressed_image_schema,
         class: LogClass::Camera,
+        encoding: Encoding::Cdr,
     };
 
     #[test]

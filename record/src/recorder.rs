@@ -9,14 +9,17 @@ use std::time::Duration;
 
 use viwo_bus::{
     Bus, BusError, CameraInfo, DeviceHealth, DeviceKind, DynamicTransform, FixedName, ImuSample,
-    LinkState, Publisher, RgbdFrame, SimTruth, StaticTransform, Subscriber, WheelSample,
+    LinkState, Message, Publisher, RgbdFrame, SimTruth, StaticTransform, Subscriber, TopicVisitor,
+    WheelSample,
 };
 use viwo_core::component::{Component, Progress};
 use viwo_core::time::Clock;
 
 use crate::cdr::CdrWriter;
 use crate::compressed::{ImageEncoder, OwnedFrame};
-use crate::log::{CameraFormat, ChannelSpec, LogClass, LogConfig, LogError, LogWriter, RateGate};
+use crate::log::{
+    CameraFormat, ChannelSpec, Encoding, LogClass, LogConfig, LogError, LogWriter, RateGate,
+};
 use crate::ros;
 
 /// The log's channels.
@@ -27,96 +30,112 @@ pub mod channels {
         topic: "/imu",
         schema: ros::imu_schema,
         class: LogClass::Core,
+        encoding: Encoding::Cdr,
     };
     /// Every field of the IMU sample (for bit-exact replay).
     pub const VIWO_IMU: ChannelSpec = ChannelSpec {
         topic: "/viwo/imu",
         schema: ros::viwo_imu_schema,
         class: LogClass::Core,
+        encoding: Encoding::Cdr,
     };
     /// Wheel ticks as `sensor_msgs/JointState`.
     pub const WHEEL: ChannelSpec = ChannelSpec {
         topic: "/wheel/joint_states",
         schema: ros::joint_state_schema,
         class: LogClass::Core,
+        encoding: Encoding::Cdr,
     };
     /// Every field of the wheel sample.
     pub const VIWO_WHEEL: ChannelSpec = ChannelSpec {
         topic: "/viwo/wheel",
         schema: ros::viwo_wheel_schema,
         class: LogClass::Core,
+        encoding: Encoding::Cdr,
     };
     /// Device health as diagnostics.
     pub const DIAGNOSTICS: ChannelSpec = ChannelSpec {
         topic: "/diagnostics",
         schema: ros::diagnostics_schema,
         class: LogClass::Core,
+        encoding: Encoding::Cdr,
     };
     /// Time-stamped transforms.
     pub const TF: ChannelSpec = ChannelSpec {
         topic: "/tf",
         schema: ros::tf_schema,
         class: LogClass::Core,
+        encoding: Encoding::Cdr,
     };
     /// Static transforms.
     pub const TF_STATIC: ChannelSpec = ChannelSpec {
         topic: "/tf_static",
         schema: ros::tf_schema,
         class: LogClass::Core,
+        encoding: Encoding::Cdr,
     };
     /// Color images.
     pub const COLOR: ChannelSpec = ChannelSpec {
         topic: crate::compressed::topics::COLOR_RAW,
         schema: ros::image_schema,
         class: LogClass::Camera,
+        encoding: Encoding::Cdr,
     };
     /// Depth images (aligned to color).
     pub const DEPTH: ChannelSpec = ChannelSpec {
         topic: crate::compressed::topics::DEPTH_RAW,
         schema: ros::image_schema,
         class: LogClass::Camera,
+        encoding: Encoding::Cdr,
     };
     /// Color images, JPEG (image_transport `compressed`).
     pub const COLOR_JPEG: ChannelSpec = ChannelSpec {
         topic: crate::compressed::topics::COLOR_JPEG,
         schema: crate::compressed::compressed_image_schema,
         class: LogClass::Camera,
+        encoding: Encoding::Cdr,
     };
     /// Depth images, lossless PNG (image_transport `compressedDepth`).
     pub const DEPTH_PNG: ChannelSpec = ChannelSpec {
         topic: crate::compressed::topics::DEPTH_PNG,
         schema: crate::compressed::compressed_image_schema,
         class: LogClass::Camera,
+        encoding: Encoding::Cdr,
     };
     /// Intrinsics.
     pub const CAMERA_INFO: ChannelSpec = ChannelSpec {
         topic: crate::compressed::topics::CAMERA_INFO,
         schema: ros::camera_info_schema,
         class: LogClass::Core,
+        encoding: Encoding::Cdr,
     };
     /// The fused odometry.
     pub const ODOM: ChannelSpec = ChannelSpec {
         topic: "/odom_combined",
         schema: ros::odometry_schema,
         class: LogClass::Core,
+        encoding: Encoding::Cdr,
     };
     /// The SLAM's camera pose in the map, as given to the filter.
     pub const VISUAL_POSE: ChannelSpec = ChannelSpec {
         topic: "/viwo/visual_pose",
         schema: ros::pose_cov_stamped_schema,
         class: LogClass::Core,
+        encoding: Encoding::Cdr,
     };
     /// Wheel speed commands as sent on the bus (`viwo cmd wheels`, a teleop, Nav2).
     pub const WHEEL_CMD: ChannelSpec = ChannelSpec {
         topic: "/viwo/wheel_cmd",
         schema: ros::viwo_wheel_command_schema,
         class: LogClass::Core,
+        encoding: Encoding::Cdr,
     };
     /// Simulator ground truth.
     pub const SIM_TRUTH: ChannelSpec = ChannelSpec {
         topic: "/viwo/sim_truth",
         schema: ros::viwo_truth_schema,
         class: LogClass::Core,
+        encoding: Encoding::Cdr,
     };
 }
 
@@ -140,9 +159,132 @@ pub const ALL_CHANNELS: [&ChannelSpec; 16] = [
     &channels::SIM_TRUTH,
 ];
 
+/// The bus topics the recorder writes as ROS 2 messages (the channels above); every
+/// other topic of the bus's table goes to the log as JSON ([`json_channels`]).
+pub const ROS_ENCODED_TOPICS: [&str; 11] = [
+    "imu",
+    "wheel",
+    "health",
+    "tf",
+    "tf_static",
+    "camera",
+    "camera_info",
+    "sim/truth",
+    "odom_combined",
+    "visual_pose",
+    "wheel_cmd",
+];
+
+/// The JSON channel (`/viwo/<topic>`) of every bus topic without a ROS 2 message of its
+/// own: a topic added to the bus's table is in the field log with no code here.
+pub fn json_channels() -> &'static [(&'static str, ChannelSpec)] {
+    static CHANNELS: std::sync::OnceLock<Vec<(&'static str, ChannelSpec)>> =
+        std::sync::OnceLock::new();
+    CHANNELS.get_or_init(|| {
+        struct Collect(Vec<(&'static str, ChannelSpec)>);
+        impl TopicVisitor for Collect {
+            fn visit<T: Message>(&mut self) {
+                let name = T::TOPIC.name;
+                if ROS_ENCODED_TOPICS.contains(&name) {
+                    return;
+                }
+                // Once per topic and process: the log keys channels by `&'static str`.
+                let topic: &'static str = Box::leak(format!("/viwo/{name}").into_boxed_str());
+                self.0.push((
+                    name,
+                    ChannelSpec {
+                        topic,
+                        schema: ros::json_schema::<T>,
+                        class: LogClass::Core,
+                        encoding: Encoding::Json,
+                    },
+                ));
+            }
+        }
+        let mut c = Collect(Vec::new());
+        viwo_bus::for_each_topic(&mut c);
+        c.0
+    })
+}
+
 /// The recorder's channel of an MCAP topic.
 pub fn channel_of(topic: &str) -> Option<&'static ChannelSpec> {
-    ALL_CHANNELS.iter().copied().find(|c| c.topic == topic)
+    ALL_CHANNELS
+        .iter()
+        .copied()
+        .find(|c| c.topic == topic)
+        .or_else(|| {
+            json_channels()
+                .iter()
+                .map(|(_, c)| c)
+                .find(|c| c.topic == topic)
+        })
+}
+
+/// One bus topic logged as JSON.
+trait JsonTopic {
+    /// Everything queued, each message serialized into `buf` and handed to `put`.
+    fn drain(
+        &mut self,
+        buf: &mut Vec<u8>,
+        put: &mut dyn FnMut(&ChannelSpec, &[u8]),
+    ) -> Result<u64, BusError>;
+}
+
+struct JsonSub<T: Message> {
+    sub: Subscriber<T>,
+    channel: ChannelSpec,
+}
+
+impl<T: Message> JsonTopic for JsonSub<T> {
+    fn drain(
+        &mut self,
+        buf: &mut Vec<u8>,
+        put: &mut dyn FnMut(&ChannelSpec, &[u8]),
+    ) -> Result<u64, BusError> {
+        let mut n = 0;
+        while let Some(m) = self.sub.recv_sample()? {
+            buf.clear();
+            if serde_json::to_writer(&mut *buf, &*m).is_ok() {
+                put(&self.channel, buf);
+            }
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
+/// Subscribes every topic of [`json_channels`].
+fn json_topics(bus: &Bus) -> Result<Vec<Box<dyn JsonTopic>>, BusError> {
+    struct Subscribe<'a> {
+        bus: &'a Bus,
+        out: Vec<Box<dyn JsonTopic>>,
+        err: Option<BusError>,
+    }
+    impl TopicVisitor for Subscribe<'_> {
+        fn visit<T: Message>(&mut self) {
+            let Some((_, ch)) = json_channels().iter().find(|(n, _)| *n == T::TOPIC.name) else {
+                return;
+            };
+            match self.bus.subscriber::<T>() {
+                Ok(sub) => self.out.push(Box::new(JsonSub {
+                    sub,
+                    channel: ch.clone(),
+                })),
+                Err(e) => self.err = self.err.take().or(Some(e)),
+            }
+        }
+    }
+    let mut s = Subscribe {
+        bus,
+        out: Vec::new(),
+        err: None,
+    };
+    viwo_bus::for_each_topic(&mut s);
+    match s.err {
+        Some(e) => Err(e),
+        None => Ok(s.out),
+    }
 }
 
 struct Subs {
@@ -234,6 +376,9 @@ impl Drop for CameraEncoder {
 pub struct Recorder {
     log: LogWriter,
     subs: Subs,
+    /// The topics without a ROS 2 message, as JSON.
+    json: Vec<Box<dyn JsonTopic>>,
+    json_buf: Vec<u8>,
     health_pub: Publisher<DeviceHealth>,
     clock: Arc<dyn Clock>,
     cdr: CdrWriter,
@@ -291,6 +436,7 @@ impl Recorder {
             visual: bus.subscriber()?,
             wheel_cmd: bus.subscriber()?,
         };
+        let json = json_topics(bus)?;
         let now = clock.now_ns();
         let encoder = match cfg.camera_format {
             CameraFormat::Compressed => Some(CameraEncoder::spawn(cfg.jpeg_quality).map_err(
@@ -308,6 +454,8 @@ impl Recorder {
         Ok(Recorder {
             log: LogWriter::new(cfg, dir, wall_s)?,
             subs,
+            json,
+            json_buf: Vec::new(),
             health_pub: bus.publisher()?,
             clock,
             cdr: CdrWriter::new(),
@@ -470,7 +618,23 @@ impl Recorder {
             }
         }
         n += self.write_encoded();
-        Ok(n)
+        let (mut json, mut buf) = (
+            std::mem::take(&mut self.json),
+            std::mem::take(&mut self.json_buf),
+        );
+        let now = self.clock.now_ns();
+        let mut result = Ok(());
+        for t in &mut json {
+            match t.drain(&mut buf, &mut |ch, data| self.put_bytes(ch, now, data)) {
+                Ok(k) => n += k,
+                Err(e) => {
+                    result = Err(e);
+                    break;
+                }
+            }
+        }
+        (self.json, self.json_buf) = (json, buf);
+        result.map(|()| n)
     }
 
     /// Writes the frames the encoder finished.

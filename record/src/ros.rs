@@ -54,6 +54,18 @@ pub struct Schema {
     pub text: String,
 }
 
+/// The JSON schema of a bus message without a ROS 2 counterpart: its type name as the
+/// title, an object of its fields (the messages carry them; Foxglove reads them).
+pub fn json_schema<T: viwo_bus::Message>() -> Schema {
+    let name = T::TOPIC.type_name;
+    Schema {
+        name,
+        text: format!(
+            "{{\"$schema\":\"https://json-schema.org/draft/2020-12/schema\",\"title\":\"{name}\",\"type\":\"object\"}}"
+        ),
+    }
+}
+
 /// `sensor_msgs/msg/Imu`.
 pub fn imu_schema() -> Schema {
     Schema {
