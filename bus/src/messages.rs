@@ -165,7 +165,7 @@ impl DeviceKind {
 }
 
 /// The connection state of a device as its driver sees it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
 #[repr(u8)]
 pub enum LinkState {
     /// The driver has not started yet.

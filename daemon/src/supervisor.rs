@@ -25,19 +25,9 @@ pub const STALE_AFTER_NS: u64 = 500_000_000;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Reason {
     /// The link is not streaming (stalled, disconnected, ...).
-    Link(LinkStateKey),
+    Link(LinkState),
     /// Streaming, but the newest sample is old.
     Stale,
-}
-
-/// [`LinkState`] as an ordered key.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
-pub struct LinkStateKey(u8);
-
-impl LinkStateKey {
-    fn state(self) -> LinkState {
-        LinkState::from_u8(self.0)
-    }
 }
 
 /// One degraded device.
@@ -59,7 +49,7 @@ impl Degraded {
                 Reason::Stale
             }
             LinkState::Streaming => return None,
-            s => Reason::Link(LinkStateKey(s as u8)),
+            s => Reason::Link(s),
         };
         Some(Degraded {
             device: h.device,
@@ -72,7 +62,7 @@ impl fmt::Display for Degraded {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let name = DeviceKind::from_u8(self.device).name();
         match self.reason {
-            Reason::Link(s) => write!(f, "{name} {}", s.state().name()),
+            Reason::Link(s) => write!(f, "{name} {}", s.name()),
             Reason::Stale => write!(f, "{name} stale"),
         }
     }
