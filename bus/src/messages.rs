@@ -934,6 +934,9 @@ pub struct SlamStatus {
     /// The oldest a visual pose was when published (publish time − image time) in the
     /// last interval, ms.
     pub pose_age_ms_max: f64,
+    /// Frames refused since start: their size is not the `camera_info`'s the SLAM
+    /// started with.
+    pub refused_frames: u64,
 }
 
 /// The filter's health: measurement counts, calibration and bias estimates with σ,

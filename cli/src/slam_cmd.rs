@@ -340,6 +340,7 @@ pub fn run(args: &EvalSlamArgs) -> Result<ExitCode> {
     let fusion = fusion_for(&ds, fusion_base);
 
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
+    let slam_cfg = viwo_slam::offline::config_for(&slam_cfg, &ds);
     let mut slam = Slam::new(slam_cfg, ds.intrinsics, ds.t_base_cam, Some(clock.clone()))?;
 
     let bar = (!args.quiet).then(|| {

@@ -286,6 +286,14 @@ impl Config {
             }
         };
         let mut problems = Vec::new();
+        // TOML has `nan` and `inf`: no key of this file takes them, and a NaN limit that
+        // passed here would panic a thread at its first use.
+        non_finite(&toml::Value::Table(table.clone()), "", &mut |key, v| {
+            problems.push(ConfigProblem {
+                line: find_key_line(text, &key),
+                ..ConfigProblem::new(key, format!("must be a finite number, got {v}"))
+            });
+        });
         let mut cfg = None;
         // Each round finds one unknown key or wrong type; drop it and look for the next.
         for _ in 0..200 {
@@ -314,6 +322,10 @@ impl Config {
             return Err(invalid(problems));
         };
         for mut p in cfg.validate(mode) {
+            // One report per key: a NaN range was named above already.
+            if problems.iter().any(|q| q.key == p.key) {
+                continue;
+            }
             p.line = find_key_line(text, &p.key);
             problems.push(p);
         }
@@ -415,6 +427,20 @@ impl Config {
             self.stm32.encoder_rate_hz,
         );
         link(&mut bad, "stm32.link", &self.stm32.link);
+        let ranges = [
+            // The MCU's set-points are i16 mrad/s.
+            (
+                "stm32.commands.max_wheel_rad_s",
+                self.stm32.commands.max_wheel_rad_s,
+                0.0..=f64::from(i16::MAX) / 1000.0,
+            ),
+            ("stm32.time_ping_hz", self.stm32.time_ping_hz, 0.0..=100.0),
+        ];
+        for (key, v, range) in ranges {
+            if let Some(p) = viwo_core::config::check_range(key, v, range) {
+                bad(&p.key, p.message);
+            }
+        }
         for (i, st) in self.tf.statics.iter().enumerate() {
             if let Err(e) = st.isometry() {
                 bad(&format!("tf.static[{i}]"), e.to_string());
@@ -505,6 +531,30 @@ impl Config {
             }
         }
         out
+    }
+}
+
+/// Calls `found(key, value)` for every NaN or infinite number under `v` (arrays by
+/// index: `key[2]`).
+fn non_finite(v: &toml::Value, key: &str, found: &mut impl FnMut(String, f64)) {
+    match v {
+        toml::Value::Float(f) if !f.is_finite() => found(key.to_string(), *f),
+        toml::Value::Table(t) => {
+            for (k, v) in t {
+                let sub = if key.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{key}.{k}")
+                };
+                non_finite(v, &sub, found);
+            }
+        }
+        toml::Value::Array(a) => {
+            for (i, v) in a.iter().enumerate() {
+                non_finite(v, &format!("{key}[{i}]"), found);
+            }
+        }
+        _ => {}
     }
 }
 
@@ -633,6 +683,28 @@ mod tests {
         assert!(baudd.message.contains("unknown field"), "{}", baudd.message);
         let rate = problems.iter().find(|p| p.key == "imu.rate_hz").unwrap();
         assert_eq!(rate.line, Some(4));
+    }
+
+    #[test]
+    fn nan_and_infinity_are_refused_in_every_section_by_key_and_line() {
+        let text = "[stm32]\ntime_ping_hz = nan\n\n[stm32.commands]\nmax_wheel_rad_s = nan\n\n\
+                    [tf]\nhistory_s = inf\n\n[slam.graph]\nfloor_sigma_m = -inf\n";
+        let problems = parse(text, Mode::Sim).unwrap_err();
+        let at = |key: &str| {
+            let found: Vec<_> = problems.iter().filter(|p| p.key == key).collect();
+            assert_eq!(found.len(), 1, "{key}: {problems:?}");
+            (found[0].line, found[0].message.clone())
+        };
+        assert_eq!(at("stm32.time_ping_hz").0, Some(2));
+        let (line, message) = at("stm32.commands.max_wheel_rad_s");
+        assert_eq!(line, Some(5));
+        assert!(message.contains("finite"), "{message}");
+        assert_eq!(at("tf.history_s").0, Some(8));
+        assert_eq!(at("slam.graph.floor_sigma_m").0, Some(11));
+        // Finite but out of range: the i16 mrad/s of the MCU.
+        let problems = parse("[stm32.commands]\nmax_wheel_rad_s = 40.0\n", Mode::Sim).unwrap_err();
+        assert_eq!(problems.len(), 1, "{problems:?}");
+        assert!(problems[0].message.contains("32.767"), "{problems:?}");
     }
 
     #[test]

@@ -285,7 +285,9 @@ fn spawn_components(
         (false, _) => {}
     }
     if cfg.slam.enabled && (camera || opts.bus_input) {
-        threads.push(spawn_slam(cfg, spawner)?);
+        // The simulated camera's rolling shutter is known; a real one's is configured.
+        let readout = sim.is_some().then_some(cfg.sim.camera.readout_s);
+        threads.push(spawn_slam(cfg, readout, spawner)?);
     }
     tracing::info!(
         namespace = %cfg.bus.namespace,
@@ -343,15 +345,24 @@ fn spawn_fusion(cfg: &Config, mode: Mode, spawner: &Spawner) -> Result<Running, 
     })
 }
 
-fn spawn_slam(cfg: &Config, spawner: &Spawner) -> Result<Running, StartError> {
-    let slam_cfg = cfg.slam.clone();
+fn spawn_slam(
+    cfg: &Config,
+    readout_s: Option<f64>,
+    spawner: &Spawner,
+) -> Result<Running, StartError> {
+    let mut slam_cfg = cfg.slam.clone();
+    if let Some(r) = readout_s {
+        slam_cfg.tracking.readout_s.get_or_insert(r);
+    }
     // The odometry gates the camera only where it carries the IMU (Slam::set_prior_gate).
     let prior_gate = cfg.fusion.filter.mode.uses_imu();
+    let fused = cfg.fusion.filter.mode;
+    let wheels = fused.wheel_updates() || fused.wheel_input();
     let t_base_cam = cfg.slam_base_cam()?;
     // Not realtime: the SLAM must never delay the IMU reader or the filter.
     spawner.spawn_component("slam", None, move |cx| {
         crate::slam_thread::SlamThread::new(cx.bus, slam_cfg, t_base_cam, cx.clock.clone())
-            .map(|s| s.with_prior_gate(prior_gate))
+            .map(|s| s.with_prior_gate(prior_gate).with_wheeled_base(wheels))
             .map_err(|e| e.to_string())
     })
 }

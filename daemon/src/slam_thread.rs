@@ -14,8 +14,8 @@ use std::time::Duration;
 
 use nalgebra::{Isometry3, Matrix6};
 use viwo_bus::{
-    Bus, BusError, CameraInfo, DistortionModel, DynamicTransform, Odometry, Publisher, RgbdFrame,
-    SlamStatus, Subscriber, VisualPoseMsg,
+    Bus, BusError, CameraInfo, DistortionModel, DynamicTransform, MAX_IMAGE_HEIGHT,
+    MAX_IMAGE_WIDTH, Odometry, Publisher, RgbdFrame, SlamStatus, Subscriber, VisualPoseMsg,
 };
 use viwo_core::component::{Component, Progress};
 use viwo_core::tf::frames;
@@ -66,7 +66,7 @@ pub fn intrinsics_of(c: &CameraInfo) -> Result<Intrinsics, SlamError> {
             )));
         }
     };
-    Ok(Intrinsics {
+    let k = Intrinsics {
         width: c.width,
         height: c.height,
         fx: c.fx,
@@ -75,7 +75,23 @@ pub fn intrinsics_of(c: &CameraInfo) -> Result<Intrinsics, SlamError> {
         cy: c.cy,
         depth_scale_m: f64::from(c.depth_scale_m),
         distortion,
-    })
+    };
+    let fits = c.width as usize <= MAX_IMAGE_WIDTH && c.height as usize <= MAX_IMAGE_HEIGHT;
+    let problem = if fits {
+        k.problem()
+    } else {
+        Some(format!(
+            "image size {}×{}: the bus carries frames up to {MAX_IMAGE_WIDTH}×{MAX_IMAGE_HEIGHT}",
+            c.width, c.height
+        ))
+    };
+    match problem {
+        None => Ok(k),
+        Some(p) => Err(SlamError::Camera(format!(
+            "camera_info of {}: {p}",
+            c.device.as_str()
+        ))),
+    }
 }
 
 /// The bus message for a tracked frame (`None` unless the SLAM tracked it: lost frames
@@ -146,6 +162,8 @@ pub struct SlamThreadCounts {
     pub without_odom: u64,
     /// Visual poses published.
     pub published: u64,
+    /// Frames refused: their size is not the `camera_info`'s the SLAM started with.
+    pub wrong_size: u64,
 }
 
 /// The SLAM component.
@@ -166,6 +184,7 @@ pub struct SlamThread {
     last_status: Option<TrackingStatus>,
     counts: SlamThreadCounts,
     prior_gate: bool,
+    wheels: bool,
     interval: StatusInterval,
 }
 
@@ -219,6 +238,7 @@ impl SlamThread {
             last_status: None,
             counts: SlamThreadCounts::default(),
             prior_gate: true,
+            wheels: true,
             interval: StatusInterval::default(),
         })
     }
@@ -227,6 +247,14 @@ impl SlamThread {
     /// (`viwo_slam::Slam::set_prior_gate`: where the odometry carries the IMU).
     pub fn with_prior_gate(mut self, on: bool) -> Self {
         self.prior_gate = on;
+        self
+    }
+
+    /// Whether the odometry uses the wheels of a ground robot
+    /// (`viwo_slam::Slam::set_wheeled_base`: an unset `[slam.tracking] planar` then holds
+    /// the map to the floor). Default true.
+    pub fn with_wheeled_base(mut self, wheels: bool) -> Self {
+        self.wheels = wheels;
         self
     }
 
@@ -290,6 +318,7 @@ impl SlamThread {
             Some(self.clock.clone()),
         )?;
         slam.set_prior_gate(self.prior_gate);
+        slam.set_wheeled_base(self.wheels);
         tracing::info!(
             mode = ?self.cfg.mode,
             width = k.width,
@@ -305,6 +334,22 @@ impl SlamThread {
         let Some(slam) = self.slam.as_mut() else {
             return Ok(());
         };
+        let k = slam.intrinsics();
+        if (frame.width, frame.height) != (k.width, k.height) {
+            // Counted and reported once a second at most (`report_status`): a camera that
+            // changed its mode, or a corrupt frame; the SLAM keeps the map it has.
+            if self.counts.wrong_size == 0 {
+                tracing::error!(
+                    frame_width = frame.width,
+                    frame_height = frame.height,
+                    camera_info_width = k.width,
+                    camera_info_height = k.height,
+                    "frame refused: its size is not the camera_info's"
+                );
+            }
+            self.counts.wrong_size += 1;
+            return Ok(());
+        }
         let t = frame.t_host_ns as i64;
         let odom = odom_at(&self.odom_buf, t);
         if odom.is_none() {
@@ -381,6 +426,7 @@ impl SlamThread {
             t_host_ns: now,
             processed: self.counts.processed,
             skipped: self.counts.skipped,
+            refused_frames: self.counts.wrong_size,
             tracked: st.tracked,
             lost: st.lost,
             keyframes: st.keyframes,
@@ -558,5 +604,38 @@ mod tests {
         assert_eq!(v.covariance, Some(cov));
         r.status = TrackingStatus::Lost;
         assert!(visual_pose_msg(&r).is_none());
+    }
+
+    #[test]
+    fn a_corrupt_camera_info_is_refused_with_its_reason() {
+        let good = CameraInfo {
+            width: 640,
+            height: 480,
+            fx: 615.0,
+            fy: 615.0,
+            cx: 319.5,
+            cy: 239.5,
+            depth_scale_m: 0.001,
+            device: viwo_bus::FixedName::new("sim"),
+            ..CameraInfo::default()
+        };
+        assert!(intrinsics_of(&good).is_ok());
+        // The bus cannot carry this frame: refused before the SLAM sizes anything by it.
+        let huge = CameraInfo {
+            width: 1 << 31,
+            height: 1 << 31,
+            ..good
+        };
+        let e = intrinsics_of(&huge).unwrap_err().to_string();
+        assert!(
+            e.contains("sim") && e.contains("2147483648×2147483648"),
+            "{e}"
+        );
+        let nan = CameraInfo {
+            fx: f64::NAN,
+            ..good
+        };
+        let e = intrinsics_of(&nan).unwrap_err().to_string();
+        assert!(e.contains("focal"), "{e}");
     }
 }

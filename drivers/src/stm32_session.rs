@@ -280,9 +280,15 @@ pub fn command_for_mcu(
             ttl_ms: msg.ttl_ms,
         });
     }
-    let max = limits
-        .max_wheel_rad_s
-        .clamp(0.0, f64::from(i16::MAX) / 1000.0);
+    // A limit that is not a number stops the wheels (the configuration refuses one;
+    // this is the last line).
+    let max = if limits.max_wheel_rad_s.is_finite() {
+        limits
+            .max_wheel_rad_s
+            .clamp(0.0, f64::from(i16::MAX) / 1000.0)
+    } else {
+        0.0
+    };
     let mrad = |w: f32| (f64::from(w).clamp(-max, max) * 1000.0).round() as i16;
     let ttl = (u64::from(msg.ttl_ms) - age_ms).min(u64::from(limits.max_ttl_ms.max(1)));
     Ok(WheelCommand {
@@ -424,5 +430,12 @@ mod tests {
             command_for_mcu(&msg(0, 0.0, 0.0, 0), 0, &lim),
             Err(CommandRejected::ZeroTtl)
         );
+        // A NaN limit (refused by the configuration) stops the wheels instead of panicking.
+        let nan = CommandLimits {
+            max_wheel_rad_s: f64::NAN,
+            ..lim
+        };
+        let c = command_for_mcu(&msg(0, 1.0, -1.0, 100), 0, &nan).unwrap();
+        assert_eq!((c.left_mrad_s, c.right_mrad_s), (0, 0));
     }
 }

@@ -223,19 +223,61 @@ impl Intrinsics {
 
     /// Whether the parameters are usable.
     pub fn is_valid(&self) -> bool {
-        self.width >= 32
-            && self.height >= 32
-            && self.fx.is_finite()
-            && self.fx > 0.0
-            && self.fy.is_finite()
-            && self.fy > 0.0
-            && self.cx.is_finite()
-            && self.cy.is_finite()
-            && self.depth_scale_m.is_finite()
+        self.problem().is_none()
+    }
+
+    /// What makes these intrinsics unusable, naming the field (`None`: usable). Bounds
+    /// beyond any RGB-D camera's are refused as well as impossible values: the SLAM
+    /// sizes its buffers from them, and a corrupt `camera_info` must not take the
+    /// process down with an allocation of 2⁶² bytes.
+    pub fn problem(&self) -> Option<String> {
+        let (w, h) = (f64::from(self.width), f64::from(self.height));
+        let size = (32..=MAX_SIDE_PX).contains(&self.width)
+            && (32..=MAX_SIDE_PX).contains(&self.height)
+            && u64::from(self.width) * u64::from(self.height) <= MAX_PIXELS;
+        if !size {
+            return Some(format!(
+                "image size {}×{}: each side must be 32–{MAX_SIDE_PX} px and the image at most {MAX_PIXELS} px",
+                self.width, self.height
+            ));
+        }
+        let focal = |f: f64| f.is_finite() && f > 0.0 && f <= 100.0 * w.max(h);
+        if !(focal(self.fx) && focal(self.fy)) {
+            return Some(format!(
+                "focal lengths fx {} fy {} px: must be positive and at most 100 × the image side",
+                self.fx, self.fy
+            ));
+        }
+        let centre = |c: f64, side: f64| c.is_finite() && c.abs() <= 2.0 * side;
+        if !(centre(self.cx, w) && centre(self.cy, h)) {
+            return Some(format!(
+                "principal point ({}, {}) px: must lie within twice the image size",
+                self.cx, self.cy
+            ));
+        }
+        if !(self.depth_scale_m.is_finite()
             && self.depth_scale_m > 0.0
-            && self.distortion.coefficients().iter().all(|c| c.is_finite())
+            && self.depth_scale_m <= 1.0)
+        {
+            return Some(format!(
+                "depth scale {} m per unit: must be in (0, 1]",
+                self.depth_scale_m
+            ));
+        }
+        let c = self.distortion.coefficients();
+        if !c.iter().all(|c| c.is_finite() && c.abs() <= 1e3) {
+            return Some(format!(
+                "distortion coefficients {c:?}: must be finite, |c| ≤ 1000"
+            ));
+        }
+        None
     }
 }
+
+/// The largest image side the SLAM takes, px.
+pub const MAX_SIDE_PX: u32 = 8192;
+/// The largest image the SLAM takes, px (8K UHD).
+pub const MAX_PIXELS: u64 = 7680 * 4320;
 
 /// One RGB-D frame as borrowed slices (read in place from shared memory by the daemon).
 #[derive(Debug, Clone, Copy)]
@@ -251,6 +293,69 @@ pub struct RgbdView<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn impossible_or_enormous_intrinsics_are_refused_by_name() {
+        let ok = Intrinsics::d435_640x480();
+        assert_eq!(ok.problem(), None);
+        let huge = Intrinsics {
+            width: 1 << 31,
+            height: 1 << 31,
+            ..ok
+        };
+        assert!(
+            huge.problem().unwrap().contains("image size"),
+            "{:?}",
+            huge.problem()
+        );
+        let cases = [
+            (
+                Intrinsics {
+                    width: 8192,
+                    height: 8192,
+                    ..ok
+                },
+                "image size",
+            ),
+            (Intrinsics { width: 16, ..ok }, "image size"),
+            (Intrinsics { fx: f64::NAN, ..ok }, "focal"),
+            (Intrinsics { fy: 1e9, ..ok }, "focal"),
+            (Intrinsics { cx: -5000.0, ..ok }, "principal point"),
+            (
+                Intrinsics {
+                    depth_scale_m: 0.0,
+                    ..ok
+                },
+                "depth scale",
+            ),
+            (
+                Intrinsics {
+                    distortion: Distortion::PlumbBob([f64::INFINITY, 0.0, 0.0, 0.0, 0.0]),
+                    ..ok
+                },
+                "distortion",
+            ),
+        ];
+        for (k, what) in cases {
+            let p = k.problem().unwrap_or_default();
+            assert!(p.contains(what), "{k:?}: {p:?}");
+            assert!(!k.is_valid());
+        }
+        // The largest real streams pass.
+        assert_eq!(
+            Intrinsics {
+                width: 1920,
+                height: 1080,
+                fx: 1380.0,
+                fy: 1380.0,
+                cx: 960.0,
+                cy: 540.0,
+                ..ok
+            }
+            .problem(),
+            None
+        );
+    }
 
     fn fr1() -> Intrinsics {
         Intrinsics {

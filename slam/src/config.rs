@@ -210,6 +210,16 @@ impl SlamConfig {
         if self.graph.max_chi2.is_nan() || self.graph.max_chi2 <= 0.0 {
             bad("graph.max_chi2", "must be positive");
         }
+        let g = &self.graph;
+        if !(g.floor_sigma_m.is_finite() && g.floor_sigma_m >= 1e-4 && g.floor_sigma_m <= 1.0) {
+            bad("graph.floor_sigma_m", "must be in [0.0001, 1] m");
+        }
+        if !(g.floor_sigma_deg.is_finite()
+            && g.floor_sigma_deg >= 0.01
+            && g.floor_sigma_deg <= 30.0)
+        {
+            bad("graph.floor_sigma_deg", "must be in [0.01, 30] deg");
+        }
         if self.memory.stm_size == 0 {
             bad("memory.stm_size", "must be ≥ 1");
         }

@@ -56,6 +56,8 @@ pub struct Dataset {
     pub frames: Vec<FrameEntry>,
     /// Frame rate, Hz.
     pub fps: f64,
+    /// Rolling-shutter readout of the colour image, s (`[camera] readout_s`), if given.
+    pub readout_s: Option<f64>,
 }
 
 fn derr(path: &Path, message: impl Into<String>) -> SlamError {
@@ -124,6 +126,19 @@ impl Dataset {
         };
         let intrinsics = camera_from_toml(cam, &info_path)?;
         let fps = f("fps")?;
+        let readout_s = match cam.get("readout_s") {
+            None => None,
+            Some(_) => {
+                let r = f("readout_s")?;
+                if !(r.is_finite() && (0.0..1.0 / fps.max(1.0)).contains(&r)) {
+                    return Err(derr(
+                        &info_path,
+                        format!("camera.readout_s = {r}: must be in [0, 1/fps) s"),
+                    ));
+                }
+                Some(r)
+            }
+        };
         let t_base_cam = transform(&t, &info_path, "T_base_camera_optical")?;
         let t_base_imu =
             transform(&t, &info_path, "T_base_imu").unwrap_or_else(|_| Isometry3::identity());
@@ -165,6 +180,7 @@ impl Dataset {
             wheels,
             frames,
             fps,
+            readout_s,
         })
     }
 
@@ -206,6 +222,7 @@ impl Dataset {
             wheels: None,
             frames,
             fps,
+            readout_s: None,
         })
     }
 
@@ -427,13 +444,8 @@ fn camera_from_toml(cam: &toml::Value, path: &Path) -> Result<Intrinsics, SlamEr
         depth_scale_m: 1.0 / f("depth_scale")?,
         distortion,
     };
-    if !k.is_valid() {
-        return Err(derr(
-            path,
-            format!(
-                "camera: unusable intrinsics {k:?} (size ≥ 32 px, positive focal lengths and depth_scale)"
-            ),
-        ));
+    if let Some(p) = k.problem() {
+        return Err(derr(path, format!("camera: {p}")));
     }
     Ok(k)
 }

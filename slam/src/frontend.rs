@@ -13,12 +13,12 @@
 //! * covariance: the inverse Gauss–Newton Hessian, scaled by the residual variance and
 //!   inflated (frame-to-map errors are not white; see [`TrackerConfig::covariance_scale`]).
 
-use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, Vector3, Vector6};
+use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use crate::camera::{Intrinsics, RgbdView};
 use crate::features::{Descriptor, Extractor, FeatureConfig, Keypoint, hamming};
-use crate::geometry::{exp_decoupled, rigid_align, skew};
+use crate::geometry::{Floor, exp_decoupled, rigid_align, skew};
 
 /// Tracking settings (`[slam.tracking]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -67,11 +67,13 @@ pub struct TrackerConfig {
     /// tracking (default false: with it, it was measured worse on the robot's random
     /// paths; see the crate README).
     pub local_ba_with_odometry: bool,
-    /// A ground robot on a level floor (RTAB-Map's `Reg/Force3DoF`): a tracked pose is
-    /// projected onto the floor plane before it is used, i.e. `T_map_base` keeps x, y
-    /// and yaw, its height is the first keyframe's, roll and pitch zero (the map's z is
-    /// the filter's gravity-aligned vertical). Default false.
-    pub planar: bool,
+    /// A ground robot on a level floor (RTAB-Map's `Reg/Force3DoF`): `T_map_base` keeps
+    /// x, y and yaw on the floor under the first keyframe's base, level. Tracking solves
+    /// for those 3 degrees of freedom, and the pose graph holds every keyframe to the
+    /// floor ([`crate::graph::GraphConfig::floor_sigma_m`]). Unset: on for a wheeled
+    /// base, i.e. when the fused odometry uses the wheels ([`crate::Slam::set_wheeled_base`]:
+    /// the daemon, `viwo eval slam --mode viwo|vo+wheel`), off for a camera alone.
+    pub planar: Option<bool>,
     /// New keyframe after this much translation, m (default 0.25).
     pub keyframe_distance_m: f64,
     /// New keyframe after this much rotation, deg (default 12).
@@ -92,6 +94,13 @@ pub struct TrackerConfig {
     pub prior_gate_m: f64,
     /// The same for the rotation, deg (default 2).
     pub prior_gate_deg: f64,
+    /// Rolling-shutter readout of the colour image, first row to last, s: each keypoint
+    /// is moved to where it would be at the image time (the middle row's) with the
+    /// camera's motion over the last frame interval (the fused odometry's, or the
+    /// tracked one without it). The D435's colour sensor has a rolling shutter (its depth
+    /// a global one). Unset: the camera's own where it is known (the simulator's, a
+    /// dataset's `[camera] readout_s`), else 0 (off).
+    pub readout_s: Option<f64>,
     /// The gate widens by this fraction of the distance and angle the odometry moved
     /// since the last tracked frame (its drift while lost; default 0.05), up to 0.5 m / 5°.
     pub prior_gate_growth: f64,
@@ -116,13 +125,14 @@ impl Default for TrackerConfig {
             local_map_near_keyframes: 2,
             local_ba_keyframes: 10,
             local_ba_with_odometry: false,
-            planar: false,
+            planar: None,
             keyframe_distance_m: 0.25,
             keyframe_angle_deg: 12.0,
             keyframe_inlier_ratio: 0.55,
             reuse_keyframes: true,
             prior_gate_m: 0.05,
             prior_gate_deg: 2.0,
+            readout_s: None,
             prior_gate_growth: 0.05,
         }
     }
@@ -177,6 +187,36 @@ pub struct Correspondence {
     pub uv: [f64; 2],
     /// The keypoint's measured depth, m (0 = none).
     pub z: f64,
+}
+
+/// The camera's motion while a frame is read out, in its own axes: `T_cam(t)⁻¹ ·
+/// T_cam(t + dt) ≈ (exp(ω·dt), v·dt)`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CameraMotion {
+    /// Angular velocity, rad/s.
+    pub omega: Vector3<f64>,
+    /// Linear velocity, m/s.
+    pub v: Vector3<f64>,
+}
+
+impl CameraMotion {
+    /// The mean motion from `T_map_camera` `a` to `b`, `dt_s` apart.
+    pub fn between(a: &Isometry3<f64>, b: &Isometry3<f64>, dt_s: f64) -> Option<CameraMotion> {
+        if !(dt_s > 1e-4 && dt_s.is_finite()) {
+            return None;
+        }
+        let d = a.inverse() * b;
+        Some(CameraMotion {
+            omega: d.rotation.scaled_axis() / dt_s,
+            v: d.translation.vector / dt_s,
+        })
+    }
+
+    /// Where the point `p` seen `dt_s` after the image time was at the image time
+    /// (camera frame): `exp(ω·dt)·p + v·dt`.
+    pub fn back(&self, p: &Vector3<f64>, dt_s: f64) -> Vector3<f64> {
+        UnitQuaternion::from_scaled_axis(self.omega * dt_s) * p + self.v * dt_s
+    }
 }
 
 /// A robust pose estimate.
@@ -305,10 +345,15 @@ pub fn solve_pose(
     min_inliers: usize,
     rng: &mut Lcg,
 ) -> Option<PoseEstimate> {
-    solve_pose_from(k, corr, guess, cfg, min_inliers, rng, true)
+    solve_pose_from(k, corr, guess, cfg, min_inliers, rng, true, None)
 }
 
-/// [`solve_pose`], with RANSAC (`ransac`) or from the guess's inliers only.
+/// [`solve_pose`], with RANSAC (`ransac`) or from the guess's inliers only; on `floor`
+/// (the reference is the map, the pose `T_camera_map`) with 3 degrees of freedom: the
+/// base's x, y and yaw, each hypothesis put on the floor and the refinement a planar
+/// step of the base, so the pose fits its inliers on the floor rather than being
+/// projected there after a 6-dof fit.
+#[allow(clippy::too_many_arguments)]
 fn solve_pose_from(
     k: &Intrinsics,
     corr: &[Correspondence],
@@ -317,13 +362,20 @@ fn solve_pose_from(
     min_inliers: usize,
     rng: &mut Lcg,
     ransac: bool,
+    floor: Option<&Floor>,
 ) -> Option<PoseEstimate> {
     if corr.len() < min_inliers.max(4) {
         return None;
     }
     let sigma = cfg.pixel_sigma.max(0.1);
-    let mut best: Option<(usize, Isometry3<f64>)> =
-        guess.map(|g| (count_inliers(k, g, corr, sigma), *g));
+    let on_floor = |t_cw: &Isometry3<f64>| match floor {
+        Some(f) => f.level(&t_cw.inverse()).inverse(),
+        None => *t_cw,
+    };
+    let mut best: Option<(usize, Isometry3<f64>)> = guess.map(|g| {
+        let g = on_floor(g);
+        (count_inliers(k, &g, corr, sigma), g)
+    });
     let with_depth: Vec<usize> = (0..corr.len()).filter(|&i| corr[i].z > 0.0).collect();
     // Skip RANSAC when the guess already explains nearly everything.
     let good_guess = best
@@ -348,6 +400,7 @@ fn solve_pose_from(
             let Some(t) = rigid_align(&a, &b) else {
                 continue;
             };
+            let t = on_floor(&t);
             let n = count_inliers(k, &t, corr, sigma);
             if best.as_ref().is_none_or(|(m, _)| n > *m) {
                 best = Some((n, t));
@@ -413,10 +466,23 @@ fn solve_pose_from(
         if n_in < 6 {
             return None;
         }
-        let ch = (h + Matrix6::identity() * 1e-9).cholesky()?;
-        let dx = -ch.solve(&g);
-        t = exp_decoupled(&dx) * t;
-        if dx.norm() < 1e-7 {
+        let step = match floor {
+            None => {
+                let ch = (h + Matrix6::identity() * 1e-9).cholesky()?;
+                let dx = -ch.solve(&g);
+                t = exp_decoupled(&dx) * t;
+                dx.norm()
+            }
+            Some(f) => {
+                let b = f.jacobian();
+                let ch = (b.transpose() * h * b + Matrix3::identity() * 1e-9).cholesky()?;
+                let dx = -ch.solve(&(b.transpose() * g));
+                let base = f.base(&t.inverse());
+                t = (base * Floor::step(&dx) * f.t_base_cam).inverse();
+                dx.norm()
+            }
+        };
+        if step < 1e-7 {
             break;
         }
     }
@@ -424,9 +490,18 @@ fn solve_pose_from(
     if n_inliers < min_inliers {
         return None;
     }
-    let dof = (n_in as f64 * 2.0 - 6.0).max(1.0);
+    let free = if floor.is_some() { 3.0 } else { 6.0 };
+    let dof = (n_in as f64 * 2.0 - free).max(1.0);
     let s2 = (sum_e / dof).max(1.0);
-    let cov = (h + Matrix6::identity() * 1e-9).try_inverse()? * s2;
+    let cov = match floor {
+        None => (h + Matrix6::identity() * 1e-9).try_inverse()? * s2,
+        // Rank 3: no uncertainty off the floor (the output covariance floors it).
+        Some(f) => {
+            let b = f.jacobian();
+            let c3 = (b.transpose() * h * b + Matrix3::identity() * 1e-9).try_inverse()? * s2;
+            b * c3 * b.transpose()
+        }
+    };
     Some(PoseEstimate {
         t_cur_ref: t,
         cov,
@@ -473,6 +548,8 @@ pub struct Tracker {
     best: Vec<(u32, u32)>,
     rng: Lcg,
     gate: Option<Gate>,
+    /// The floor tracked poses stay on (`planar`), once the map has one.
+    floor: Option<Floor>,
     /// Ideal pinhole pixel of every image pixel (`None` for a rectified camera).
     undistort: Option<Vec<[f32; 2]>>,
 }
@@ -517,8 +594,14 @@ impl Tracker {
             best: Vec::new(),
             rng: Lcg::new(7),
             gate: None,
+            floor: None,
             undistort: k.undistortion_map(),
         }
+    }
+
+    /// Tracks with 3 degrees of freedom on `floor` from now on (`None`: 6).
+    pub fn set_floor(&mut self, floor: Option<Floor>) {
+        self.floor = floor;
     }
 
     /// The settings.
@@ -557,8 +640,9 @@ impl Tracker {
         self.local.extend(points);
     }
 
-    /// Extracts the features of a frame and their depth.
-    pub fn extract(&mut self, view: &RgbdView<'_>) {
+    /// Extracts the features of a frame and their depth; with the camera's `motion` and
+    /// a rolling-shutter readout, each keypoint is moved to the image time.
+    pub fn extract(&mut self, view: &RgbdView<'_>, motion: Option<&CameraMotion>) {
         let f = &mut self.frame;
         self.extractor
             .extract(view.rgb, &mut f.keypoints, &mut f.descriptors);
@@ -595,11 +679,33 @@ impl Tracker {
         }
         // From here on keypoints are ideal pinhole pixels (depth was read above where
         // the corner is in the delivered image).
-        if let Some(map) = &self.undistort {
-            for kp in &mut f.keypoints {
+        let readout = self.cfg.readout_s.unwrap_or(0.0);
+        let rows = f64::from(self.k.height.saturating_sub(1).max(1));
+        for (kp, z) in f.keypoints.iter_mut().zip(f.depth_m.iter_mut()) {
+            // The sensor row the corner was read at (before undistortion moves it).
+            let dt = readout * (f64::from(kp.y) / rows - 0.5);
+            if let Some(map) = &self.undistort {
                 let [u, v] = map[kp.y as usize * w + kp.x as usize];
                 kp.x = u;
                 kp.y = v;
+            }
+            if let Some(m) = motion
+                && readout > 0.0
+            {
+                let (k, u, v) = (&self.k, f64::from(kp.x), f64::from(kp.y));
+                // Without depth the ray at unit depth, rotated only.
+                let p = if *z > 0.0 {
+                    m.back(&k.unproject(u, v, f64::from(*z)), dt)
+                } else {
+                    UnitQuaternion::from_scaled_axis(m.omega * dt) * k.unproject(u, v, 1.0)
+                };
+                if p.z > 1e-3 {
+                    kp.x = (k.fx * p.x / p.z + k.cx) as f32;
+                    kp.y = (k.fy * p.y / p.z + k.cy) as f32;
+                    if *z > 0.0 {
+                        *z = p.z as f32;
+                    }
+                }
             }
         }
         // Keypoint grid (CSR) for radius searches.
@@ -741,13 +847,15 @@ impl Tracker {
             self.corr_kp.push(ki as u32);
         }
         let matches = self.corr.len();
-        let mut est = solve_pose(
+        let mut est = solve_pose_from(
             &self.k,
             &self.corr,
             Some(&t_cw),
             &self.cfg,
             self.cfg.min_inliers,
             &mut self.rng,
+            true,
+            self.floor.as_ref(),
         )?;
         if let Some(g) = self.gate {
             let outside = |e: &PoseEstimate| !g.holds(&e.t_cur_ref.inverse());
@@ -763,6 +871,7 @@ impl Tracker {
                     self.cfg.min_inliers,
                     &mut self.rng,
                     false,
+                    self.floor.as_ref(),
                 )?;
                 if outside(&est) {
                     return None;
@@ -811,5 +920,168 @@ impl Tracker {
             c[(i + 3, i + 3)] = c[(i + 3, i + 3)].max(sr);
         }
         c
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Translation3;
+
+    fn mount() -> Isometry3<f64> {
+        // Optical frame (z forward, x right, y down) on a base (x forward, z up), 0.3 m up.
+        Isometry3::from_parts(
+            Translation3::new(0.1, 0.0, 0.3),
+            UnitQuaternion::from_euler_angles(
+                -std::f64::consts::FRAC_PI_2,
+                0.0,
+                -std::f64::consts::FRAC_PI_2,
+            ),
+        )
+    }
+
+    /// Points 1–5 m ahead of `pose` (`T_map_camera`) and their noisy observations.
+    fn observe(k: &Intrinsics, pose: &Isometry3<f64>, n: usize) -> Vec<Correspondence> {
+        let mut rng = Lcg::new(3);
+        let mut u = |a: f64, b: f64| a + (b - a) * rng.below(10_000) as f64 / 10_000.0;
+        (0..n)
+            .map(|_| {
+                let pc = Vector3::new(u(-1.5, 1.5), u(-1.0, 1.0), u(1.0, 5.0));
+                let (x, y) = k.project(&pc).unwrap();
+                Correspondence {
+                    p_ref: (pose * Point3::from(pc)).coords,
+                    uv: [x + u(-0.5, 0.5), y + u(-0.5, 0.5)],
+                    z: pc.z * (1.0 + u(-0.002, 0.002)),
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_pose_on_the_floor_is_solved_with_three_degrees_of_freedom() {
+        let k = Intrinsics::d435_640x480();
+        let cfg = TrackerConfig::default();
+        // A floor tilted 1° in the map (the map is the filter's frame at start).
+        let floor = Floor {
+            t_base_cam: mount(),
+            t_map_floor: Isometry3::from_parts(
+                Translation3::new(0.0, 0.0, 0.02),
+                UnitQuaternion::from_euler_angles(0.0175, 0.0, 0.0),
+            ),
+        };
+        let base = floor.t_map_floor * Floor::step(&Vector3::new(2.0, -1.0, 0.6));
+        let truth = base * mount();
+        // The observations of a camera 0.11° off the floor (a bump, depth bias): the 6-dof
+        // solution follows the tilt, the planar one stays level.
+        let tilted = truth * Isometry3::rotation(Vector3::new(0.002, 0.0, 0.0));
+        let corr = observe(&k, &tilted, 300);
+        let guess = (truth
+            * Isometry3::from_parts(
+                Translation3::new(0.03, -0.02, 0.04),
+                UnitQuaternion::from_euler_angles(0.02, -0.01, 0.03),
+            ))
+        .inverse();
+        let mut rng = Lcg::new(1);
+        let six = solve_pose_from(&k, &corr, Some(&guess), &cfg, 20, &mut rng, true, None).unwrap();
+        let three = solve_pose_from(
+            &k,
+            &corr,
+            Some(&guess),
+            &cfg,
+            20,
+            &mut rng,
+            true,
+            Some(&floor),
+        )
+        .unwrap();
+        let p6 = six.t_cur_ref.inverse();
+        let p3 = three.t_cur_ref.inverse();
+        assert!(
+            floor.error(&p6).norm() > 0.0015,
+            "6-dof: {}",
+            floor.error(&p6)
+        );
+        assert!(
+            floor.error(&p3).norm() < 1e-9,
+            "planar: {}",
+            floor.error(&p3)
+        );
+        let d = truth.inverse() * p3;
+        assert!(
+            d.translation.vector.norm() < 0.02,
+            "{}",
+            d.translation.vector
+        );
+        assert!(d.rotation.angle() < 0.01, "{}", d.rotation.angle());
+        assert!(three.n_inliers > 250, "{}", three.n_inliers);
+        // Its covariance has no spread off the floor.
+        let b = floor.jacobian();
+        let proj = b * (b.transpose() * b).try_inverse().unwrap() * b.transpose();
+        let off = three.cov - proj * three.cov * proj;
+        assert!(off.norm() < 1e-9 * three.cov.norm(), "{off}");
+        // Exact observations on the floor are solved exactly.
+        let exact: Vec<Correspondence> = observe(&k, &truth, 200)
+            .into_iter()
+            .map(|c| {
+                let pc = (truth.inverse() * Point3::from(c.p_ref)).coords;
+                let (u, v) = k.project(&pc).unwrap();
+                Correspondence {
+                    uv: [u, v],
+                    z: pc.z,
+                    ..c
+                }
+            })
+            .collect();
+        let e = solve_pose_from(
+            &k,
+            &exact,
+            Some(&guess),
+            &cfg,
+            20,
+            &mut rng,
+            false,
+            Some(&floor),
+        )
+        .unwrap();
+        let d = truth.inverse() * e.t_cur_ref.inverse();
+        assert!(
+            d.translation.vector.norm() < 1e-6 && d.rotation.angle() < 1e-7,
+            "{d}"
+        );
+    }
+
+    #[test]
+    fn a_point_seen_during_the_readout_is_moved_to_the_image_time() {
+        let omega = Vector3::new(0.1, -0.8, 0.2);
+        let v = Vector3::new(0.3, 0.0, 0.5);
+        let at = |t: f64| {
+            Isometry3::from_parts(Translation3::new(1.0, 2.0, 0.3), UnitQuaternion::identity())
+                * crate::geometry::exp_decoupled(&Vector6::new(
+                    v.x * t,
+                    v.y * t,
+                    v.z * t,
+                    omega.x * t,
+                    omega.y * t,
+                    omega.z * t,
+                ))
+        };
+        let m = CameraMotion::between(&at(-0.033), &at(0.0), 0.033).unwrap();
+        assert!(
+            (m.omega - omega).norm() < 1e-9 && (m.v - v).norm() < 0.03,
+            "{m:?}"
+        );
+        let p_world = Point3::new(1.5, 2.2, 3.0);
+        for dt in [-0.01, 0.004, 0.01] {
+            let seen = (at(dt).inverse() * p_world).coords;
+            let then = (at(0.0).inverse() * p_world).coords;
+            let back = m.back(&seen, dt);
+            // Left: first order in dt (and the velocity is the last interval's mean).
+            let (left, was) = ((back - then).norm(), (seen - then).norm());
+            assert!(
+                left < 0.05 * was,
+                "dt {dt}: {back} vs {then}, uncorrected {seen}"
+            );
+            assert!((seen - then).norm() > 1e-3);
+        }
     }
 }

@@ -2,6 +2,11 @@
 //! proximity edges; sparse Levenberg–Marquardt with a Cauchy kernel on loop/proximity
 //! edges, then rejection of the loop edges whose error stays too large.
 //!
+//! On a level floor (`[slam.tracking] planar`) every free node also has a unary prior:
+//! its base's height and tilt off the floor ([`Floor::error`]), weighed by
+//! `floor_sigma_m` / `floor_sigma_deg`, so a loop edge's small height and tilt errors do
+//! not lift the map off the floor (RTAB-Map optimizes in 3 dof under `Reg/Force3DoF`).
+//!
 //! Residual of an edge i→j with measurement Z: `e = log(Z⁻¹ · Tᵢ⁻¹ · Tⱼ)` (translation,
 //! rotation vector), right perturbations of the poses, Jacobians by central differences
 //! (a dozen pose products per edge; the graphs here have hundreds of edges). The normal
@@ -16,7 +21,7 @@ use nalgebra::{Isometry3, Matrix6, SMatrix, Vector6};
 use serde::{Deserialize, Serialize};
 
 use crate::block_cholesky::BlockCholesky;
-use crate::geometry::{exp_decoupled, log_decoupled};
+use crate::geometry::{Floor, exp_decoupled, log_decoupled};
 
 /// The kind of an edge.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -85,6 +90,10 @@ pub struct GraphConfig {
     /// rejected and the graph re-optimized without it (default 40; RTAB-Map's
     /// `RGBD/OptimizeMaxError` in spirit).
     pub max_chi2: f64,
+    /// On a level floor: σ of a keyframe base's height off the floor, m (default 0.01).
+    pub floor_sigma_m: f64,
+    /// On a level floor: σ of its tilt, deg (default 0.5).
+    pub floor_sigma_deg: f64,
 }
 
 impl Default for GraphConfig {
@@ -93,6 +102,8 @@ impl Default for GraphConfig {
             iterations: 20,
             robust_sigma: 3.0,
             max_chi2: 40.0,
+            floor_sigma_m: 0.01,
+            floor_sigma_deg: 0.5,
         }
     }
 }
@@ -106,6 +117,8 @@ pub struct PoseGraph {
     pub fixed: std::collections::HashSet<u64>,
     /// Edges.
     pub edges: Vec<Edge>,
+    /// The floor the free nodes are held to (a ground robot), if any.
+    pub floor: Option<Floor>,
 }
 
 /// What an optimization did.
@@ -125,22 +138,43 @@ fn residual(e: &Edge, ti: &Isometry3<f64>, tj: &Isometry3<f64>) -> Vector6<f64> 
     log_decoupled(&(e.t.inverse() * ti.inverse() * tj))
 }
 
+/// The floor prior's whitened residual of node pose `t`.
+fn floor_residual(f: &Floor, cfg: &GraphConfig, t: &Isometry3<f64>) -> nalgebra::Vector3<f64> {
+    let e = f.error(t);
+    let st = cfg.floor_sigma_deg.to_radians();
+    nalgebra::Vector3::new(e.x / cfg.floor_sigma_m, e.y / st, e.z / st)
+}
+
 impl PoseGraph {
     /// Total weighted χ² (robust kernel on loop-like edges).
     pub fn chi2(&self, cfg: &GraphConfig) -> f64 {
-        self.edges
-            .iter()
-            .filter_map(|e| {
-                let (ti, tj) = (self.poses.get(&e.from)?, self.poses.get(&e.to)?);
-                let r = residual(e, ti, tj);
-                let c = (r.transpose() * e.info * r)[(0, 0)];
-                Some(if e.kind.is_loop_like() {
-                    let s2 = cfg.robust_sigma * cfg.robust_sigma;
-                    s2 * (1.0 + c / s2).ln()
-                } else {
-                    c
+        self.floor_chi2(cfg)
+            + self
+                .edges
+                .iter()
+                .filter_map(|e| {
+                    let (ti, tj) = (self.poses.get(&e.from)?, self.poses.get(&e.to)?);
+                    let r = residual(e, ti, tj);
+                    let c = (r.transpose() * e.info * r)[(0, 0)];
+                    Some(if e.kind.is_loop_like() {
+                        let s2 = cfg.robust_sigma * cfg.robust_sigma;
+                        s2 * (1.0 + c / s2).ln()
+                    } else {
+                        c
+                    })
                 })
-            })
+                .sum::<f64>()
+    }
+
+    /// χ² of the floor prior over the free nodes (0 without a floor).
+    fn floor_chi2(&self, cfg: &GraphConfig) -> f64 {
+        let Some(f) = &self.floor else {
+            return 0.0;
+        };
+        self.poses
+            .iter()
+            .filter(|(id, _)| !self.fixed.contains(id))
+            .map(|(_, t)| floor_residual(f, cfg, t).norm_squared())
             .sum()
     }
 
@@ -228,6 +262,26 @@ impl PoseGraph {
                         }
                         h.add(a, b, &(ja.transpose() * om * jb));
                     }
+                }
+            }
+            if let Some(f) = &self.floor {
+                let eps = 1e-6;
+                for (a, id) in ids.iter().enumerate() {
+                    let t = self.poses[id];
+                    let r = floor_residual(f, cfg, &t);
+                    let mut j = SMatrix::<f64, 3, 6>::zeros();
+                    for k in 0..6 {
+                        let mut d = Vector6::zeros();
+                        d[k] = eps;
+                        let rp = floor_residual(f, cfg, &(t * exp_decoupled(&d)));
+                        let rm = floor_residual(f, cfg, &(t * exp_decoupled(&-d)));
+                        j.set_column(k, &((rp - rm) / (2.0 * eps)));
+                    }
+                    let ga = j.transpose() * r;
+                    for k in 0..6 {
+                        g[a * 6 + k] += ga[k];
+                    }
+                    h.add(a, a, &(j.transpose() * j));
                 }
             }
             // Damping (Marquardt: scaled diagonal) and a tiny absolute term that fixes the
@@ -372,5 +426,70 @@ mod tests {
         assert!(after < 0.2 * before, "{before} → {after}");
         assert_eq!(rep.rejected.len(), 1, "{rep:?}");
         assert_eq!((rep.rejected[0].0, rep.rejected[0].1), (5, 15));
+    }
+
+    /// A loop edge that says the end is 5 cm up and tilted lifts the map without the
+    /// floor prior, and not with a tight one. (The SLAM flattens such an edge before it
+    /// gets to the graph; the prior holds what is left.)
+    #[test]
+    fn the_floor_prior_holds_a_lifting_loop_edge_down() {
+        let step = Isometry3::from_parts(
+            Translation3::new(0.5, 0.0, 0.0),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, 0.3),
+        );
+        let build = |floor: Option<Floor>| {
+            let mut g = PoseGraph {
+                floor,
+                ..Default::default()
+            };
+            let mut p = Isometry3::identity();
+            for k in 0..10u64 {
+                g.poses.insert(k, p);
+                if k > 0 {
+                    g.edges.push(Edge {
+                        from: k - 1,
+                        to: k,
+                        t: step,
+                        info: info(0.05, 0.02),
+                        kind: EdgeKind::Neighbor,
+                    });
+                }
+                p *= step;
+            }
+            g.fixed.insert(0);
+            let lifted = Isometry3::from_parts(
+                Translation3::new(0.0, 0.0, 0.05),
+                UnitQuaternion::from_euler_angles(0.02, 0.0, 0.0),
+            );
+            g.edges.push(Edge {
+                from: 0,
+                to: 9,
+                t: g.poses[&9] * lifted,
+                info: info(0.005, 0.002),
+                kind: EdgeKind::Loop,
+            });
+            g.optimize(&GraphConfig {
+                floor_sigma_m: 0.001,
+                floor_sigma_deg: 0.05,
+                ..Default::default()
+            });
+            g
+        };
+        let free = build(None);
+        let floor = Floor {
+            t_base_cam: Isometry3::identity(),
+            t_map_floor: Isometry3::identity(),
+        };
+        let held = build(Some(floor));
+        let z = |g: &PoseGraph| g.poses[&9].translation.vector.z;
+        assert!(z(&free) > 0.015, "{}", z(&free));
+        assert!(z(&held).abs() < 0.005, "{} vs {}", z(&held), z(&free));
+        let tilt = |g: &PoseGraph| floor.error(&g.poses[&9]).fixed_rows::<2>(1).norm();
+        assert!(
+            tilt(&held) < 0.2 * tilt(&free),
+            "{} vs {}",
+            tilt(&held),
+            tilt(&free)
+        );
     }
 }

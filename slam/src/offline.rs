@@ -27,6 +27,7 @@ use nalgebra::Isometry3;
 use viwo_fusion::{Fusion, FusionConfig, ImuInput, Mode, VisualMode, VisualPose, WheelTicks};
 
 use crate::camera::{Intrinsics, RgbdView};
+use crate::config::SlamConfig;
 use crate::dataset::Dataset;
 use crate::error::SlamError;
 use crate::geometry::interpolate;
@@ -39,6 +40,10 @@ pub trait FrameSource {
     fn intrinsics(&self) -> Intrinsics;
     /// `T_base_link_camera` (optical frame).
     fn t_base_cam(&self) -> Isometry3<f64>;
+    /// Rolling-shutter readout of the colour image, s, if the source knows it.
+    fn readout_s(&self) -> Option<f64> {
+        None
+    }
     /// Number of frames.
     fn len(&self) -> usize;
     /// Whether there are no frames.
@@ -51,12 +56,24 @@ pub trait FrameSource {
     -> Result<i64, SlamError>;
 }
 
+/// `cfg` with the source's rolling-shutter readout where `cfg` leaves it unset.
+pub fn config_for(cfg: &SlamConfig, src: &dyn FrameSource) -> SlamConfig {
+    let mut c = cfg.clone();
+    if let Some(r) = src.readout_s() {
+        c.tracking.readout_s.get_or_insert(r);
+    }
+    c
+}
+
 impl FrameSource for Dataset {
     fn intrinsics(&self) -> Intrinsics {
         self.intrinsics
     }
     fn t_base_cam(&self) -> Isometry3<f64> {
         self.t_base_cam
+    }
+    fn readout_s(&self) -> Option<f64> {
+        self.readout_s
     }
     fn len(&self) -> usize {
         self.frames.len()
@@ -326,6 +343,7 @@ pub fn run(
     let cfg = fusion_config_for(fusion, slam, mode);
     // The odometry gates the camera only where it carries the IMU (Slam::set_prior_gate).
     slam.set_prior_gate(mode.uses_imu());
+    slam.set_wheeled_base(mode.wheel_updates() || mode.wheel_input());
     let mut f = Fusion::new(&cfg).map_err(|e| SlamError::Fusion(e.to_string()))?;
     let mut feed = Feed {
         imu: sensors.imu,

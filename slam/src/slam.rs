@@ -5,7 +5,7 @@
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::sync::Arc;
 
-use nalgebra::{Isometry3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix6, Point3};
 use viwo_core::time::Clock;
 
 use crate::camera::{Intrinsics, RgbdView};
@@ -14,8 +14,8 @@ use crate::db::{CloudPoint, MapDb, NodeData, StoredNode};
 use crate::dense::{DenseAligner, DenseFrame, DenseResult};
 use crate::error::SlamError;
 use crate::features::hamming;
-use crate::frontend::{Correspondence, Gate, Lcg, MapPoint, Tracker, solve_pose};
-use crate::geometry::{angle, yaw};
+use crate::frontend::{CameraMotion, Correspondence, Gate, Lcg, MapPoint, Tracker, solve_pose};
+use crate::geometry::{Floor, angle};
 use crate::graph::{Edge, EdgeKind, PoseGraph};
 use crate::loop_closure::{BayesFilter, InvertedIndex, bow_vector};
 use crate::map::{self, OccupancyGrid};
@@ -235,11 +235,16 @@ pub struct Slam {
     last_pose: Option<Isometry3<f64>>,
     /// The last frame's time, `T_map_camera` and whether it was tracked.
     last_frame: Option<(i64, Isometry3<f64>, bool)>,
+    /// The last frame's odometry camera pose `(t_ns, T_odom_camera)`: the camera's
+    /// motion during a readout (`tracking.readout_s`).
+    last_odom_cam: Option<(i64, Isometry3<f64>)>,
     /// The camera's last tracked motion (`T_prev_cur` over ns): the constant-velocity
     /// guess when no odometry is given.
     velocity: Option<(Isometry3<f64>, i64)>,
-    /// Height of the base at the first keyframe, map frame (`tracking.planar`).
-    floor_z: Option<f64>,
+    /// Whether the base drives on a level floor (`tracking.planar`, resolved).
+    planar: bool,
+    /// The floor (`planar`): under the base at the first keyframe.
+    floor: Option<Floor>,
     /// Time and `T_map_camera` of the last tracked frame (the velocity's start).
     last_tracked_frame: Option<(i64, Isometry3<f64>)>,
     /// `T_map_camera` of the last tracked frame (the prior gate's reference).
@@ -346,8 +351,8 @@ impl Slam {
         if let Some(p) = cfg.validate().into_iter().next() {
             return Err(SlamError::Config(p));
         }
-        if !k.is_valid() {
-            return Err(SlamError::Camera(format!("unusable intrinsics {k:?}")));
+        if let Some(p) = k.problem() {
+            return Err(SlamError::Camera(format!("unusable intrinsics: {p}")));
         }
         let db = match &cfg.map_db {
             Some(p) => MapDb::open(p)?,
@@ -369,8 +374,10 @@ impl Slam {
             next_id: 1,
             last_pose: None,
             last_frame: None,
+            last_odom_cam: None,
             last_tracked_frame: None,
-            floor_z: None,
+            planar: cfg.tracking.planar.unwrap_or(false),
+            floor: None,
             velocity: None,
             last_tracked: None,
             last_kf: None,
@@ -500,6 +507,18 @@ impl Slam {
         self.prior_gate = on;
     }
 
+    /// Whether the camera rides a wheeled base (the fused odometry uses its wheels): an
+    /// unset `tracking.planar` then holds the map to the floor. Takes effect at the
+    /// first keyframe.
+    pub fn set_wheeled_base(&mut self, wheels: bool) {
+        self.planar = self.cfg.tracking.planar.unwrap_or(wheels);
+    }
+
+    /// Whether poses are held to a level floor (`tracking.planar`, resolved).
+    pub fn planar(&self) -> bool {
+        self.planar
+    }
+
     /// `T_base_link_camera`.
     pub fn t_base_cam(&self) -> &Isometry3<f64> {
         &self.t_base_cam
@@ -582,9 +601,22 @@ impl Slam {
         self.stats.frames += 1;
         self.tracked_on_old = false;
         let t0 = self.now_ms();
-        self.tracker.extract(view);
-        let t1 = self.now_ms();
+        if self.planar && self.floor.is_none() {
+            // A loaded map: the floor under its first keyframe.
+            let first = self
+                .graph
+                .fixed
+                .iter()
+                .min()
+                .and_then(|id| self.graph.poses.get(id));
+            if let Some(p) = first {
+                self.set_floor(Floor::under(p, self.t_base_cam));
+            }
+        }
         let odom_cam = odom.map(|o| o * self.t_base_cam);
+        let motion = self.camera_motion(view.t_ns, odom_cam.as_ref());
+        self.tracker.extract(view, motion.as_ref());
+        let t1 = self.now_ms();
         // Motion guess: the fused odometry at the image time, moved into the map by
         // `T_map_odom` (REP-105). The filter fuses the SLAM's poses in its own frame
         // (`T_map_odom⁻¹ · pose`), so a map jump (loop closure, relocalization) moves
@@ -707,7 +739,9 @@ impl Slam {
                 let tb = self.now_ms();
                 let id = self.add_keyframe(res.t_ns, pred, None)?;
                 self.graph.fixed.insert(id);
-                self.floor_z = Some((pred * self.t_base_cam.inverse()).translation.vector.z);
+                if self.planar {
+                    self.set_floor(Floor::under(&pred, self.t_base_cam));
+                }
                 res.keyframe = Some(id);
                 res.status = TrackingStatus::Tracking;
                 res.covariance = self.min_covariance();
@@ -1152,21 +1186,45 @@ impl Slam {
         r.built = false;
     }
 
-    /// `T_map_camera` `pose` projected onto the floor plane if `tracking.planar` (else
-    /// unchanged): the base keeps x, y and yaw, at the first keyframe's height, level. (Conditioning x, y and
-    /// yaw on the plane through the pose covariance instead was measured worse in `viwo`
-    /// on the suite: better than without on 13 of 20 paths, projected on 16.)
-    fn on_floor(&self, pose: &Isometry3<f64>) -> Isometry3<f64> {
-        if !self.cfg.tracking.planar {
-            return *pose;
+    /// Holds tracking and the graph to `floor` from now on.
+    fn set_floor(&mut self, floor: Floor) {
+        self.floor = Some(floor);
+        self.tracker.set_floor(Some(floor));
+        self.graph.floor = Some(floor);
+    }
+
+    /// The camera's motion at image time `t_ns`: over the last frame interval of the
+    /// odometry `odom_cam` (`T_odom_camera`) if there is one, else the tracked velocity.
+    fn camera_motion(
+        &mut self,
+        t_ns: i64,
+        odom_cam: Option<&Isometry3<f64>>,
+    ) -> Option<CameraMotion> {
+        match odom_cam {
+            Some(cur) => {
+                let last = self.last_odom_cam.replace((t_ns, *cur));
+                let (t0, prev) = last?;
+                if t_ns <= t0 || t_ns - t0 > VELOCITY_MAX_GAP_NS {
+                    return None;
+                }
+                CameraMotion::between(&prev, cur, (t_ns - t0) as f64 * 1e-9)
+            }
+            None => {
+                let (d, dt) = self.velocity?;
+                CameraMotion::between(&Isometry3::identity(), &d, dt as f64 * 1e-9)
+            }
         }
-        let base = pose * self.t_base_cam.inverse();
-        let z = self.floor_z.unwrap_or(base.translation.vector.z);
-        let level = Isometry3::from_parts(
-            Translation3::new(base.translation.vector.x, base.translation.vector.y, z),
-            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw(&base.rotation)),
-        );
-        level * self.t_base_cam
+    }
+
+    /// `T_map_camera` `pose` projected onto the floor if `tracking.planar` (else
+    /// unchanged): the base keeps x, y and yaw on the floor under the first keyframe.
+    /// Tracked poses are solved on the floor already; this puts the odometry's
+    /// prediction and a dense alignment there.
+    fn on_floor(&self, pose: &Isometry3<f64>) -> Isometry3<f64> {
+        match (&self.floor, self.planar) {
+            (Some(f), true) => f.level(pose),
+            _ => *pose,
+        }
     }
 
     /// Dense alignment of the current frame to the reference from `pred`.
@@ -1718,6 +1776,22 @@ impl Slam {
                 return ev;
             }
         }
+        // On a level floor a link that lifts or tilts the base by a little is its
+        // measurement error, flattened; by much (10 cm, 5°), a wrong place.
+        let t = match (&self.floor, self.planar) {
+            (Some(f), true) => {
+                let m = f.t_base_cam;
+                let b = m * t * m.inverse();
+                let up = b.rotation * nalgebra::Vector3::z();
+                if b.translation.vector.z.abs() > 0.10 || up.z < 5f64.to_radians().cos() {
+                    self.stats.links_gated += 1;
+                    ev.refused_by = Some("off_floor");
+                    return ev;
+                }
+                f.relative(&t)
+            }
+            _ => t,
+        };
         self.graph.edges.push(Edge {
             from,
             to,
@@ -2035,6 +2109,7 @@ impl Slam {
 mod tests {
     use super::*;
     use crate::features::Keypoint;
+    use nalgebra::{Translation3, UnitQuaternion};
 
     fn slam(cfg: SlamConfig) -> Slam {
         Slam::new(cfg, Intrinsics::d435_640x480(), Isometry3::identity(), None).unwrap()

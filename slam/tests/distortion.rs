@@ -20,7 +20,7 @@ fn run(told: bool, seconds: f64) -> (f64, f64) {
     let inner = common::SimFrames::new(ScriptedRun::SPath.world(), motion.clone(), seconds, 1);
     let mut frames = common::Distorted::new(inner, told);
     let mut slam = Slam::new(
-        SlamConfig::default(),
+        viwo_slam::offline::config_for(&SlamConfig::default(), &frames),
         frames.intrinsics(),
         frames.t_base_cam(),
         None,

@@ -25,7 +25,7 @@ fn identical_rooms_do_not_close_a_wrong_loop() {
     let mut frames = common::SimFrames::new(run.world(), motion.clone(), dur, 3);
     let (imu, wheel) = common::sensors(&motion, dur, 3);
     let mut slam = Slam::new(
-        SlamConfig::default(),
+        viwo_slam::offline::config_for(&SlamConfig::default(), &frames),
         frames.intrinsics(),
         frames.t_base_cam(),
         None,

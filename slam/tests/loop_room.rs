@@ -50,7 +50,7 @@ fn mapped() -> &'static Mapped {
             map_db: Some(db.clone()),
             ..SlamConfig::default()
         };
-        let mut slam = Slam::new(cfg, frames.intrinsics(), frames.t_base_cam(), None).unwrap();
+        let mut slam = Slam::new(viwo_slam::offline::config_for(&cfg, &frames), frames.intrinsics(), frames.t_base_cam(), None).unwrap();
         let opts = OfflineOptions {
             frame_step: 2,
             max_frames: None,

@@ -85,6 +85,9 @@ impl FrameSource for SimFrames {
     fn t_base_cam(&self) -> Isometry3<f64> {
         base_to_optical(&self.cam.mount)
     }
+    fn readout_s(&self) -> Option<f64> {
+        Some(self.cam.readout_s)
+    }
     fn len(&self) -> usize {
         self.n
     }
@@ -145,6 +148,9 @@ impl FrameSource for Distorted {
     }
     fn t_base_cam(&self) -> Isometry3<f64> {
         self.inner.t_base_cam()
+    }
+    fn readout_s(&self) -> Option<f64> {
+        self.inner.readout_s()
     }
     fn len(&self) -> usize {
         self.inner.len()
@@ -364,7 +370,7 @@ pub fn evaluate_motion(
     let (imu, wheel) = sensors(&motion, dur, seed);
     let clock: Arc<dyn viwo_core::time::Clock> = Arc::new(viwo_core::time::MonotonicClock::new());
     let mut slam = viwo_slam::Slam::new(
-        slam_cfg.clone(),
+        viwo_slam::offline::config_for(slam_cfg, &frames),
         frames.intrinsics(),
         frames.t_base_cam(),
         Some(clock),
