@@ -42,7 +42,11 @@ install -m 0644 systemd/99-viwo.rules "$DESTDIR/etc/udev/rules.d/99-viwo.rules"
 if ! id viwo >/dev/null 2>&1; then
     useradd --system --no-create-home --home-dir /var/lib/viwo --shell /usr/sbin/nologin viwo
 fi
-for g in dialout video plugdev; do getent group "$g" >/dev/null && usermod -aG "$g" viwo; done
+# The unit's SupplementaryGroups must all exist, or systemd refuses to start it.
+for g in dialout video plugdev; do
+    getent group "$g" >/dev/null || groupadd --system "$g"
+    usermod -aG "$g" viwo
+done
 udevadm control --reload-rules && udevadm trigger || echo "install: udev not running; rules apply at next boot"
 systemctl daemon-reload
 if [ "$start" = 1 ]; then

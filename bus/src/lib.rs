@@ -135,23 +135,55 @@ impl BusError {
 /// should talk must use the same one).
 pub const IPC_DIR_ENV: &str = "VIWO_IPC_DIR";
 
+/// The system service's directory (`systemd/viwod.service`: `RuntimeDirectory=viwo
+/// viwo/iceoryx2`): used when `$VIWO_IPC_DIR` is not set and it exists, so the tools on
+/// the robot reach the service's bus, and another local user who creates the global
+/// `/tmp/iceoryx2` first cannot stop it.
+pub const SERVICE_IPC_DIR: &str = "/run/viwo/iceoryx2";
+
+/// The directory iceoryx2 keeps its files in: `env` (`$VIWO_IPC_DIR`) if set, else
+/// `service` if it is a directory, else none (iceoryx2's global default).
+pub fn ipc_dir_from(
+    env: Option<&std::ffi::OsStr>,
+    service: &std::path::Path,
+) -> Option<std::path::PathBuf> {
+    match env.filter(|d| !d.is_empty()) {
+        Some(d) => Some(d.into()),
+        None => service.is_dir().then(|| service.to_path_buf()),
+    }
+}
+
+/// The shared-memory name prefix for `dir`: its owner's uid (every user of one
+/// directory shares one set of names; two directories never collide), or this
+/// process's uid while it does not exist yet.
+pub fn ipc_prefix(dir: &std::path::Path) -> String {
+    use std::os::unix::fs::MetadataExt;
+    let uid = std::fs::metadata(dir).map_or_else(
+        // SAFETY: getuid has no preconditions and cannot fail.
+        |_| unsafe { libc::getuid() },
+        |m| m.uid(),
+    );
+    format!("iox2_u{uid}_")
+}
+
 /// The iceoryx2 configuration of this process: the default, or with its files under
-/// `$VIWO_IPC_DIR` (and a per-user prefix for the shared memory names in /dev/shm).
+/// [`ipc_dir_from`] (and the directory owner's prefix for the shared memory names in
+/// /dev/shm, [`ipc_prefix`]).
 pub fn ipc_config() -> Result<&'static iceoryx2::config::Config, BusError> {
     static CONFIG: std::sync::OnceLock<Result<iceoryx2::config::Config, String>> =
         std::sync::OnceLock::new();
     let c = CONFIG.get_or_init(|| {
-        let Some(dir) = std::env::var_os(IPC_DIR_ENV).filter(|d| !d.is_empty()) else {
+        let env = std::env::var_os(IPC_DIR_ENV);
+        let Some(dir) = ipc_dir_from(env.as_deref(), std::path::Path::new(SERVICE_IPC_DIR)) else {
             return Ok(iceoryx2::config::Config::global_config().clone());
         };
-        let dir = dir.to_string_lossy().into_owned();
+        let shown = dir.to_string_lossy().into_owned();
         let mut cfg = iceoryx2::config::Config::default();
-        let path = iceoryx2::prelude::Path::new(dir.as_bytes())
-            .map_err(|e| format!("${IPC_DIR_ENV}='{dir}' is not a usable path: {e:?}"))?;
+        let path = iceoryx2::prelude::Path::new(shown.as_bytes()).map_err(|e| {
+            format!("IPC directory '{shown}' (${IPC_DIR_ENV}) is not a usable path: {e:?}")
+        })?;
         cfg.global.set_root_path(&path);
-        // SAFETY: getuid has no preconditions and cannot fail.
-        let uid = unsafe { libc::getuid() };
-        let prefix = format!("iox2_u{uid}_");
+        let prefix = ipc_prefix(&dir);
         cfg.global.prefix = iceoryx2::prelude::FileName::new(prefix.as_bytes())
             .map_err(|e| format!("file prefix {prefix}: {e:?}"))?;
         Ok(cfg)
@@ -698,6 +730,40 @@ mod tests {
 
     fn unique_ns(tag: &str) -> String {
         format!("viwo-test-{tag}-{}", std::process::id())
+    }
+
+    #[test]
+    fn the_ipc_directory_is_the_environment_s_then_the_service_s_and_named_by_its_owner() {
+        let base = std::env::temp_dir().join(format!("viwo-ipc-test-{}", std::process::id()));
+        let service = base.join("run-viwo-iceoryx2");
+        let _ = std::fs::remove_dir_all(&base);
+        // No variable, no service directory: iceoryx2's global default.
+        assert_eq!(ipc_dir_from(None, &service), None);
+        assert_eq!(ipc_dir_from(Some("".as_ref()), &service), None);
+        std::fs::create_dir_all(&service).unwrap();
+        // The service's, once it exists; the variable wins over it.
+        assert_eq!(ipc_dir_from(None, &service), Some(service.clone()));
+        assert_eq!(
+            ipc_dir_from(Some("/elsewhere".as_ref()), &service),
+            Some("/elsewhere".into())
+        );
+        // Named after the directory's owner (here this process's user, as before it exists).
+        // SAFETY: getuid has no preconditions.
+        let me = unsafe { libc::getuid() };
+        assert_eq!(ipc_prefix(&service), format!("iox2_u{me}_"));
+        assert_eq!(ipc_prefix(&base.join("missing")), format!("iox2_u{me}_"));
+        if me == 0 {
+            // Another owner: every user of the directory shares its names.
+            let ok = std::process::Command::new("chown")
+                .arg("65534")
+                .arg(&service)
+                .status()
+                .is_ok_and(|s| s.success());
+            if ok {
+                assert_eq!(ipc_prefix(&service), "iox2_u65534_");
+            }
+        }
+        let _ = std::fs::remove_dir_all(&base);
     }
 
     #[test]

@@ -493,7 +493,93 @@ pub struct WheelCommandMsg {
     /// Sender's sequence number.
     pub seq: u8,
     /// Explicit padding.
-    pub reserved: [u8; 5],
+    pub reserved: u8,
+    /// Who sends it (`viwo cmd wheels`: its process id; a bridge: its own id). One
+    /// source at a time holds the lease on the wheels (`[stm32.commands] lease_ms`).
+    pub source: u32,
+}
+
+/// What the wheel thread did with one [`WheelCommandMsg`] (`wheel_cmd_fate`: every
+/// command gets one, so the field log shows what moved the robot and what was refused).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
+#[repr(C)]
+#[type_name("viwo::WheelCommandFate")]
+pub struct WheelCommandFate {
+    /// Host time of the decision, ns.
+    pub t_host_ns: u64,
+    /// The command's own stamp, ns.
+    pub cmd_t_host_ns: u64,
+    /// Commands forwarded to the MCU since start.
+    pub forwarded: u64,
+    /// Commands refused since start (any [`CommandFate`] but forwarded and failed).
+    pub refused: u64,
+    /// Commands whose write to the MCU failed since start.
+    pub failed: u64,
+    /// Requested left wheel speed, rad/s.
+    pub left_rad_s: f32,
+    /// Requested right wheel speed, rad/s.
+    pub right_rad_s: f32,
+    /// The command's source.
+    pub source: u32,
+    /// The source holding the lease after this decision (0: none, or the anonymous source 0).
+    pub lease_holder: u32,
+    /// Left set-point sent, mrad/s (0 unless forwarded).
+    pub sent_left_mrad_s: i16,
+    /// Right set-point sent, mrad/s.
+    pub sent_right_mrad_s: i16,
+    /// TTL sent, ms.
+    pub ttl_ms: u16,
+    /// The command's sequence number.
+    pub seq: u8,
+    /// [`CommandFate`] as u8.
+    pub fate: u8,
+    /// Bit 0: a speed was clamped to `max_wheel_rad_s`; bit 1: to the acceleration limit.
+    pub limited: u8,
+    /// Explicit padding.
+    pub reserved: [u8; 7],
+}
+
+impl WheelCommandFate {
+    /// [`WheelCommandFate::limited`]: clamped to the speed limit.
+    pub const SPEED_LIMITED: u8 = 1;
+    /// [`WheelCommandFate::limited`]: clamped to the acceleration limit.
+    pub const ACCEL_LIMITED: u8 = 2;
+}
+
+/// [`WheelCommandFate::fate`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[repr(u8)]
+pub enum CommandFate {
+    /// Sent to the MCU.
+    Forwarded = 0,
+    /// Older than its TTL.
+    Stale = 1,
+    /// Stamped in the future beyond `max_future_ms`.
+    Future = 2,
+    /// A speed that is not a number.
+    NotFinite = 3,
+    /// TTL 0.
+    ZeroTtl = 4,
+    /// Another source holds the lease.
+    Leased = 5,
+    /// The write to the MCU failed (link down).
+    SendFailed = 6,
+}
+
+impl CommandFate {
+    /// From the wire value.
+    pub fn from_u8(v: u8) -> Option<CommandFate> {
+        Some(match v {
+            0 => CommandFate::Forwarded,
+            1 => CommandFate::Stale,
+            2 => CommandFate::Future,
+            3 => CommandFate::NotFinite,
+            4 => CommandFate::ZeroTtl,
+            5 => CommandFate::Leased,
+            6 => CommandFate::SendFailed,
+            _ => return None,
+        })
+    }
 }
 
 /// Faults a simulated device can be told to inject (`viwo sim fault`).

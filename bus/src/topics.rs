@@ -124,6 +124,7 @@ topics! {
     THREADS: ThreadHealth = "threads" "viwo::ThreadHealth", buffer 64, history 16, subscribers MAX_SUBSCRIBERS, "per-thread liveness of viwod (1 Hz from each processing loop)";
     SYSTEM: SystemHealth = "system" "viwo::SystemHealth", buffer 16, history 1, subscribers MAX_SUBSCRIBERS, "viwod summary: threads alive, devices streaming, status line (1 Hz)";
     WHEEL_CMD: WheelCommandMsg = "wheel_cmd" "viwo::WheelCommandMsg", buffer 16, history 0, subscribers MAX_SUBSCRIBERS, "wheel speed commands for the STM32 (forwarded once, TTL at the MCU)";
+    WHEEL_CMD_FATE: WheelCommandFate = "wheel_cmd_fate" "viwo::WheelCommandFate", buffer 64, history 0, subscribers MAX_SUBSCRIBERS, "what became of each wheel command: forwarded (as sent, limits applied) or why refused";
     ODOM: Odometry = "odom_combined" "viwo::Odometry", buffer 400, history 1, subscribers MAX_SUBSCRIBERS, seq, "VIWO filter output: base_link in odom, twist, covariance (IMU rate)";
     VISUAL_POSE: VisualPoseMsg = "visual_pose" "viwo::VisualPoseMsg", buffer 64, history 0, subscribers MAX_SUBSCRIBERS, "SLAM poses at image time for the filter";
     FUSION_HEALTH: FusionHealth = "fusion_health" "viwo::FusionHealth", buffer 16, history 1, subscribers MAX_SUBSCRIBERS, "filter counts, calibration and bias estimates with σ, slip (1 Hz)";

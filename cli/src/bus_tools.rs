@@ -492,7 +492,9 @@ pub fn cmd_wheels(
             right_rad_s: w[1],
             ttl_ms,
             seq,
-            reserved: [0; 5],
+            // One sender holds the wheels at a time (`[stm32.commands] lease_ms`).
+            source: std::process::id(),
+            ..Default::default()
         })?;
         Ok(())
     };

@@ -342,7 +342,7 @@ fn recover_one(path: &Path) -> Result<()> {
     let r = viwo_record::recover(path)?;
     if r.was_complete {
         println!(
-            "{}: was complete; rewritten with {} messages",
+            "{}: complete ({} messages); left as it is",
             path.display(),
             r.messages
         );
@@ -353,6 +353,12 @@ fn recover_one(path: &Path) -> Result<()> {
             r.messages,
             r.last_ns as f64 / 1e9
         );
+        if let Some(o) = &r.original {
+            println!(
+                "{}: the original bytes, kept (what could not be read is in there); delete it once the recovered log reads well",
+                o.display()
+            );
+        }
     }
     Ok(())
 }

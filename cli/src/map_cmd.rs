@@ -115,7 +115,11 @@ pub fn info(path: &Path) -> Result<()> {
     ) {
         writeln!(w, "{:<18}{}", "Start:", secs(first))?;
         writeln!(w, "{:<18}{}", "End:", secs(last))?;
-        writeln!(w, "{:<18}{}", "Duration:", secs(last - first))?;
+        // Stamps from a corrupt file can be anything: no wrapped negative durations.
+        match last.checked_sub(first) {
+            Some(d) => writeln!(w, "{:<18}{}", "Duration:", secs(d))?,
+            None => writeln!(w, "{:<18}out of range (corrupt node stamps)", "Duration:")?,
+        }
         let ids = (
             clouds.iter().map(|(n, _)| n.id).min().unwrap_or(0),
             clouds.iter().map(|(n, _)| n.id).max().unwrap_or(0),
@@ -255,7 +259,8 @@ pub fn export(args: &ExportArgs) -> Result<()> {
         }
     }
     if let Some(prefix) = &args.grid {
-        let grid = map::occupancy_grid(&cfg.grid, nodes());
+        let grid = map::occupancy_grid(&cfg.grid, nodes())
+            .map_err(|e| anyhow::anyhow!("map {}: {e}", args.map.display()))?;
         if grid.width == 0 || grid.height == 0 {
             bail!(
                 "map {}: no cloud points in the grid's height band: no occupancy grid",

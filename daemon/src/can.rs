@@ -5,7 +5,7 @@
 //! step is the check that the kernel has CAN at all, done before any thread starts so
 //! that viwod exits with that reason instead of retrying an interface that cannot exist.
 
-use viwo_bus::{WheelCommandMsg, WheelSample};
+use viwo_bus::{WheelCommandFate, WheelCommandMsg, WheelSample};
 use viwo_drivers::stm32_can::{SocketCanConnector, Stm32CanDriver, probe_can_support};
 use viwo_sim::Stm32Model;
 use viwo_sim::can::{CanPort, CanSimOptions, spawn_can_device};
@@ -88,7 +88,17 @@ pub fn spawn_wheel_can(
         let connector = SocketCanConnector::new(&interface);
         let d = Stm32CanDriver::new(drv_cfg, connector, cx.clock.clone(), out)
             .map_err(|e| e.to_string())?;
-        Ok(Commanded::new(d, commands, cx.clock.clone(), limits))
+        let fates = cx
+            .bus
+            .publisher::<WheelCommandFate>()
+            .map_err(|e| e.to_string())?;
+        Ok(Commanded::new(
+            d,
+            commands,
+            Box::new(fates),
+            cx.clock.clone(),
+            limits,
+        ))
     })?;
     Ok((reader, sim))
 }

@@ -435,6 +435,11 @@ impl Config {
                 0.0..=f64::from(i16::MAX) / 1000.0,
             ),
             ("stm32.time_ping_hz", self.stm32.time_ping_hz, 0.0..=100.0),
+            (
+                "stm32.commands.max_wheel_accel_rad_s2",
+                self.stm32.commands.max_wheel_accel_rad_s2,
+                0.0..=1e4,
+            ),
         ];
         for (key, v, range) in ranges {
             if let Some(p) = viwo_core::config::check_range(key, v, range) {

@@ -10,7 +10,8 @@ use std::time::Duration;
 
 use viwo_bus::{
     Bus, DeviceHealth, DeviceKind, ImuSample, Publisher, Server, SimCommand, SimCommandAck,
-    SimFault, SimTruth, StaticTransform, SystemHealth, WheelCommandMsg, WheelSample,
+    SimFault, SimTruth, StaticTransform, SystemHealth, WheelCommandFate, WheelCommandMsg,
+    WheelSample,
 };
 use viwo_core::time::{Clock, MonotonicClock};
 use viwo_drivers::hi226::Hi226Driver;
@@ -333,7 +334,17 @@ fn spawn_wheel(cfg: &Config, port: String, spawner: &Spawner) -> Result<Running,
             .map_err(|e| e.to_string())?;
         let d = Stm32Driver::new(drv_cfg, connector, cx.clock.clone(), out)
             .map_err(|e| e.to_string())?;
-        Ok(Commanded::new(d, commands, cx.clock.clone(), limits))
+        let fates = cx
+            .bus
+            .publisher::<WheelCommandFate>()
+            .map_err(|e| e.to_string())?;
+        Ok(Commanded::new(
+            d,
+            commands,
+            Box::new(fates),
+            cx.clock.clone(),
+            limits,
+        ))
     })
 }
 

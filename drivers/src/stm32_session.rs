@@ -233,6 +233,35 @@ pub enum CommandRejected {
     /// TTL 0 would stop the wheels at once; zero speeds do that explicitly.
     #[error("TTL of 0 ms")]
     ZeroTtl,
+    /// Stamped later than now by more than `max_future_ms`: a clock the TTL cannot
+    /// be trusted on (a stamp in the future would never go stale).
+    #[error("stamped {ahead_ms} ms in the future")]
+    Future {
+        /// How far ahead, ms.
+        ahead_ms: u64,
+    },
+    /// Another source holds the lease on the wheels.
+    #[error("source {sender} refused: source {holder} holds the lease")]
+    Leased {
+        /// The refused source.
+        sender: u32,
+        /// The holder.
+        holder: u32,
+    },
+}
+
+impl CommandRejected {
+    /// The bus code of the refusal.
+    pub fn fate(&self) -> viwo_bus::CommandFate {
+        use viwo_bus::CommandFate as F;
+        match self {
+            CommandRejected::Stale { .. } => F::Stale,
+            CommandRejected::NotFinite => F::NotFinite,
+            CommandRejected::ZeroTtl => F::ZeroTtl,
+            CommandRejected::Future { .. } => F::Future,
+            CommandRejected::Leased { .. } => F::Leased,
+        }
+    }
 }
 
 /// Limits applied to commands from the bus before they reach the MCU.
@@ -244,6 +273,17 @@ pub struct CommandLimits {
     /// Longest TTL forwarded, ms (longer ones are shortened: a lost host must stop
     /// the robot soon).
     pub max_ttl_ms: u16,
+    /// Largest wheel acceleration forwarded, rad/s² (a set-point further from the last
+    /// one than this allows since it is moved towards it; slowing down is never
+    /// limited). Default 50 (3.1 m/s² on 62.5 mm wheels).
+    pub max_wheel_accel_rad_s2: f64,
+    /// A command stamped later than now by more than this is refused, ms (the sender's
+    /// clock is not the host's; default 50).
+    pub max_future_ms: u16,
+    /// One source commands the wheels at a time: its lease lasts this long after its
+    /// last forwarded command, and commands of other sources are refused meanwhile, ms
+    /// (default 500).
+    pub lease_ms: u16,
 }
 
 impl Default for CommandLimits {
@@ -251,6 +291,9 @@ impl Default for CommandLimits {
         CommandLimits {
             max_wheel_rad_s: 20.0,
             max_ttl_ms: 500,
+            max_wheel_accel_rad_s2: 50.0,
+            max_future_ms: 50,
+            lease_ms: 500,
         }
     }
 }
@@ -272,6 +315,10 @@ pub fn command_for_mcu(
     }
     if !(msg.left_rad_s.is_finite() && msg.right_rad_s.is_finite()) {
         return Err(CommandRejected::NotFinite);
+    }
+    let ahead_ms = msg.t_host_ns.saturating_sub(now_ns) / 1_000_000;
+    if ahead_ms > u64::from(limits.max_future_ms) {
+        return Err(CommandRejected::Future { ahead_ms });
     }
     let age_ms = now_ns.saturating_sub(msg.t_host_ns) / 1_000_000;
     if age_ms >= u64::from(msg.ttl_ms) {
@@ -298,6 +345,113 @@ pub fn command_for_mcu(
         seq: msg.seq,
         flags: 0,
     })
+}
+
+/// The longest interval an acceleration step is allowed over, s.
+pub const ACCEL_WINDOW_S: f64 = 0.1;
+
+/// A command the [`CommandArbiter`] lets through: what to send, and which limits it met.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Admitted {
+    /// The MCU command.
+    pub cmd: WheelCommand,
+    /// [`viwo_bus::WheelCommandFate::limited`] bits.
+    pub limited: u8,
+}
+
+/// The stateful part of the command path: one source at a time (a lease), and an
+/// acceleration limit against what the MCU runs now. Stateless checks and the speed
+/// clamp are [`command_for_mcu`]'s.
+#[derive(Debug, Clone)]
+pub struct CommandArbiter {
+    limits: CommandLimits,
+    /// `(source, until_ns)`.
+    lease: Option<(u32, u64)>,
+    /// The last set-point sent: `(sent_ns, left, right mrad/s, until_ns)`.
+    last: Option<(u64, i16, i16, u64)>,
+}
+
+impl CommandArbiter {
+    /// An arbiter with `limits`.
+    pub fn new(limits: CommandLimits) -> Self {
+        CommandArbiter {
+            limits,
+            lease: None,
+            last: None,
+        }
+    }
+
+    /// The source holding the lease at `now_ns`, if any.
+    pub fn holder(&self, now_ns: u64) -> Option<u32> {
+        self.lease
+            .filter(|&(_, until)| now_ns < until)
+            .map(|(s, _)| s)
+    }
+
+    /// Decides on `msg` at host time `now_ns`.
+    ///
+    /// # Errors
+    ///
+    /// [`CommandRejected`] when it must not be forwarded.
+    pub fn admit(
+        &mut self,
+        msg: &WheelCommandMsg,
+        now_ns: u64,
+    ) -> Result<Admitted, CommandRejected> {
+        let mut cmd = command_for_mcu(msg, now_ns, &self.limits)?;
+        if let Some(holder) = self.holder(now_ns)
+            && holder != msg.source
+        {
+            return Err(CommandRejected::Leased {
+                sender: msg.source,
+                holder,
+            });
+        }
+        let mut limited = 0;
+        let max = self.limits.max_wheel_rad_s;
+        if f64::from(msg.left_rad_s).abs() > max || f64::from(msg.right_rad_s).abs() > max {
+            limited |= viwo_bus::WheelCommandFate::SPEED_LIMITED;
+        }
+        // What the wheels run now: the last set-point until its TTL, then standing.
+        let (since_ns, l0, r0) = match self.last {
+            Some((t, l, r, until)) if now_ns < until => (t, l, r),
+            Some((t, ..)) => (t, 0, 0),
+            None => (0, 0, 0),
+        };
+        let accel = self.limits.max_wheel_accel_rad_s2;
+        if accel.is_finite() && accel > 0.0 {
+            // The MCU holds each set-point until the next: a step may be what the limit
+            // allows over the interval since the last command, over 100 ms at most (a
+            // sender at 10 Hz or faster ramps at the limit; from standing, one such step).
+            let dt_s = (now_ns.saturating_sub(since_ns) as f64 * 1e-9).min(ACCEL_WINDOW_S);
+            let step = (accel * dt_s * 1000.0).max(1.0);
+            let mut ramp = |target: i16, from: i16| -> i16 {
+                let (t, f) = (f64::from(target), f64::from(from));
+                // Slowing down (towards zero, same direction) is never held back.
+                if t * f >= 0.0 && t.abs() <= f.abs() {
+                    return target;
+                }
+                let v = t.clamp(f - step, f + step);
+                if v != t {
+                    limited |= viwo_bus::WheelCommandFate::ACCEL_LIMITED;
+                }
+                v.round() as i16
+            };
+            cmd.left_mrad_s = ramp(cmd.left_mrad_s, l0);
+            cmd.right_mrad_s = ramp(cmd.right_mrad_s, r0);
+        }
+        self.lease = Some((
+            msg.source,
+            now_ns + u64::from(self.limits.lease_ms) * 1_000_000,
+        ));
+        Ok(Admitted { cmd, limited })
+    }
+
+    /// Records that `a` reached the MCU at `now_ns`.
+    pub fn sent(&mut self, a: &Admitted, now_ns: u64) {
+        let until = now_ns + u64::from(a.cmd.ttl_ms) * 1_000_000;
+        self.last = Some((now_ns, a.cmd.left_mrad_s, a.cmd.right_mrad_s, until));
+    }
 }
 
 /// A driver that can send wheel commands to the MCU (serial or CAN).
@@ -398,8 +552,74 @@ mod tests {
             right_rad_s: r,
             ttl_ms,
             seq: 7,
-            reserved: [0; 5],
+            ..Default::default()
         }
+    }
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn commands_stamped_in_the_future_are_refused() {
+        let lim = CommandLimits::default();
+        let now = 10_000 * MS;
+        assert_eq!(
+            command_for_mcu(&msg(now + 100 * MS, 1.0, 1.0, 100), now, &lim),
+            Err(CommandRejected::Future { ahead_ms: 100 })
+        );
+        // Within the tolerance: forwarded with its full TTL.
+        let c = command_for_mcu(&msg(now + 20 * MS, 1.0, 1.0, 100), now, &lim).unwrap();
+        assert_eq!(c.ttl_ms, 100);
+    }
+
+    #[test]
+    fn one_source_holds_the_wheels_until_its_lease_lapses() {
+        let mut a = CommandArbiter::new(CommandLimits::default());
+        let from = |source: u32, t: u64| WheelCommandMsg {
+            source,
+            ..msg(t, 0.0, 0.0, 200)
+        };
+        let t0 = 1_000 * MS;
+        let ok = a.admit(&from(1, t0), t0).unwrap();
+        a.sent(&ok, t0);
+        assert_eq!(a.holder(t0), Some(1));
+        assert_eq!(
+            a.admit(&from(2, t0 + 100 * MS), t0 + 100 * MS),
+            Err(CommandRejected::Leased {
+                sender: 2,
+                holder: 1
+            })
+        );
+        // The holder renews it; the other gets it 500 ms after the holder's last.
+        a.admit(&from(1, t0 + 300 * MS), t0 + 300 * MS).unwrap();
+        assert!(a.admit(&from(2, t0 + 799 * MS), t0 + 799 * MS).is_err());
+        a.admit(&from(2, t0 + 800 * MS), t0 + 800 * MS).unwrap();
+        assert_eq!(a.holder(t0 + 800 * MS), Some(2));
+        // A refused command never takes the lease, even from a free source.
+        assert!(a.admit(&from(3, 0), 3_000 * MS).is_err());
+        assert_eq!(a.holder(3_000 * MS), None);
+    }
+
+    #[test]
+    fn speeding_up_is_limited_to_the_acceleration_and_slowing_down_is_not() {
+        let mut a = CommandArbiter::new(CommandLimits::default()); // 50 rad/s²
+        let t0 = 1_000 * MS;
+        let step = |a: &mut CommandArbiter, t: u64, l: f32, r: f32| {
+            let ad = a.admit(&msg(t, l, r, 300), t).unwrap();
+            a.sent(&ad, t);
+            (ad.cmd.left_mrad_s, ad.cmd.right_mrad_s, ad.limited)
+        };
+        // From standing: one 100 ms step, 5 rad/s.
+        assert_eq!(step(&mut a, t0, 10.0, -10.0), (5000, -5000, 2));
+        // 50 ms later: 2.5 rad/s more.
+        assert_eq!(step(&mut a, t0 + 50 * MS, 10.0, -10.0), (7500, -7500, 2));
+        assert_eq!(step(&mut a, t0 + 100 * MS, 8.0, -8.0), (8000, -8000, 0));
+        // A stop passes at once.
+        assert_eq!(step(&mut a, t0 + 110 * MS, 0.0, 0.0), (0, 0, 0));
+        // Reversing is speeding up: from 0, 20 ms is 1 rad/s.
+        assert_eq!(step(&mut a, t0 + 130 * MS, -3.0, 0.5), (-1000, 500, 2));
+        // After the TTL ran out the wheels stand: the ramp starts from 0 again.
+        let later = t0 + 2_000 * MS;
+        assert_eq!(step(&mut a, later, 30.0, 0.0), (5000, 0, 3));
     }
 
     #[test]

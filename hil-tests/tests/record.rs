@@ -169,10 +169,22 @@ fn a_recording_is_read_by_python_mcap_with_the_published_counts_and_values() {
     let mut published: HashMap<u8, u64> = HashMap::new();
     let mut seen: HashMap<u64, ImuSample> = HashMap::new(); // by seq
     let mut d = d;
+    // Wheel commands while it records: each one and its fate are in the log.
+    let mut cmd: Option<std::process::Child> = None;
     while d.is_running() {
         imu.wait(Duration::from_millis(100)).unwrap();
         while let Some(s) = imu.recv().unwrap() {
             seen.insert(s.seq, s);
+        }
+        if cmd.is_none() && seen.len() > 400 {
+            cmd = Some(
+                Command::new(bin("viwo"))
+                    .args(["--namespace", &ns, "cmd", "wheels", "0.5", "0.5"])
+                    .args(["--for-s", "1", "--rate-hz", "20"])
+                    .stdout(std::process::Stdio::null())
+                    .spawn()
+                    .unwrap(),
+            );
         }
         while let Some(h) = health.recv().unwrap() {
             published.insert(h.device, h.published);
@@ -183,6 +195,8 @@ fn a_recording_is_read_by_python_mcap_with_the_published_counts_and_values() {
     }
     let (st, _) = d.wait_exit(Duration::from_secs(10)).unwrap();
     assert!(st.success(), "{:#?}", d.lines());
+    let sent_ok = cmd.expect("wheel commands sent").wait().unwrap().success();
+    assert!(sent_ok, "viwo cmd wheels");
     let files = log_files(&logs);
     assert_eq!(files.len(), 1, "{files:?}");
     let log = read_with_python(&py, &files[0]);
@@ -252,13 +266,20 @@ fn a_recording_is_read_by_python_mcap_with_the_published_counts_and_values() {
     // to the message's fields (the daemon publishes each of them at 1 Hz or more).
     let json = viwo_record::recorder::json_channels();
     assert!(json.len() >= 4, "{json:?}");
+    let commands = log.counts.get("/viwo/wheel_cmd").copied().unwrap_or(0);
+    assert!(commands >= 20, "{commands} wheel commands in the log");
     for (name, ch) in json {
         let n = log.counts.get(ch.topic).copied().unwrap_or(0);
-        assert!(
-            n as f64 >= 0.5 * secs as f64,
-            "{name}: {n} messages on {}",
-            ch.topic
-        );
+        if *name == "wheel_cmd_fate" {
+            // One per command, not a rate.
+            assert_eq!(n, commands, "a fate for every command in the log");
+        } else {
+            assert!(
+                n as f64 >= 0.5 * secs as f64,
+                "{name}: {n} messages on {}",
+                ch.topic
+            );
+        }
         let fields = &log.fields[ch.topic];
         assert!(
             fields.iter().any(|f| f == "t_host_ns"),
@@ -327,9 +348,21 @@ fn sigkill_during_recording_keeps_everything_up_to_the_last_second() {
             loss_ms <= 1000.0,
             "round {round}: data ends {loss_ms:.0} ms before the kill"
         );
+        let cut_size = std::fs::metadata(&files[0]).unwrap().len();
         let (ok, rec) = viwo_out(&["log", "recover", files[0].to_str().unwrap()]);
         assert!(ok, "{rec}");
         assert!(viwo_record::LogFile::open(&files[0]).unwrap().is_complete());
+        // The bytes it read from are kept; a complete file is not written again.
+        let orig = files[0].with_extension("mcap.orig");
+        assert_eq!(
+            std::fs::metadata(&orig).map(|m| m.len()).ok(),
+            Some(cut_size),
+            "{rec}"
+        );
+        let bytes = std::fs::read(&files[0]).unwrap();
+        let (ok, again) = viwo_out(&["log", "recover", files[0].to_str().unwrap()]);
+        assert!(ok && again.contains("left as it is"), "{again}");
+        assert_eq!(std::fs::read(&files[0]).unwrap(), bytes);
         if let Some(py) = &py {
             let log = read_with_python(py, &files[0]);
             assert!(log.counts["/imu"] > 100, "{:?}", log.counts);

@@ -72,6 +72,39 @@ fn unit_passes_systemd_analyze_verify_and_security() {
         .unwrap_or_else(|| panic!("cannot parse {line}"));
     println!("systemd-analyze security --offline=yes: {}", line.trim());
     assert!(score <= 2.0, "exposure {score} > 2.0");
+    // What the daemon's devices need from the sandbox: CAN interfaces in the host's
+    // network namespace, the camera's device classes, their groups.
+    let text = std::fs::read_to_string(repo().join("systemd/viwod.service")).unwrap();
+    let values = |key: &str| -> Vec<String> {
+        text.lines()
+            .filter_map(|l| l.strip_prefix(&format!("{key}=")))
+            .map(str::to_string)
+            .collect()
+    };
+    assert_eq!(values("PrivateNetwork"), ["no"], "can0 must stay visible");
+    let allow = values("DeviceAllow");
+    for class in [
+        "char-ttyUSB",
+        "char-ttyACM",
+        "char-video4linux",
+        "char-usb_device",
+    ] {
+        assert!(
+            allow.iter().any(|a| a.starts_with(class)),
+            "DeviceAllow {class}: {allow:?}"
+        );
+    }
+    assert!(
+        allow.iter().all(|a| !a.starts_with("/dev/shm")),
+        "{allow:?}"
+    );
+    let groups = values("SupplementaryGroups").join(" ");
+    for g in ["dialout", "video", "plugdev"] {
+        assert!(
+            groups.split_whitespace().any(|x| x == g),
+            "group {g}: {groups}"
+        );
+    }
 }
 
 #[test]

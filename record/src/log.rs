@@ -486,12 +486,39 @@ impl LogWriter {
             self.file_seq += 1;
             self.seq_opened_ns = Some(now_ns);
         }
-        let path = self.file_name(class);
+        // Never over an existing file (a daemon restarted within the same second names
+        // its first file as the last run did): the next sequence number instead.
+        let mut tries = 0;
+        let (path, f) = loop {
+            let path = self.file_name(class);
+            match std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&path)
+            {
+                Ok(f) => break (path, f),
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && tries < 1000 => {
+                    tries += 1;
+                    self.file_seq += 1;
+                }
+                Err(e) => {
+                    return Err(LogError::Write {
+                        file: path,
+                        reason: format!("cannot create: {e}"),
+                    });
+                }
+            }
+        };
         let err = |reason: String| LogError::Write {
             file: path.clone(),
             reason,
         };
-        let f = File::create(&path).map_err(|e| err(format!("cannot create: {e}")))?;
+        // The new name itself must survive a power cut: sync the directory entry.
+        if let Some(dir) = path.parent()
+            && let Ok(d) = File::open(dir)
+        {
+            let _ = d.sync_all();
+        }
         let sync = f.try_clone().map_err(|e| err(e.to_string()))?;
         // JPEG and PNG images are compressed already: chunk compression would spend a
         // core for about nothing (raw images it does shrink).

@@ -335,16 +335,33 @@ pub struct RecoverReport {
     pub messages: u64,
     /// Last log time kept, ns.
     pub last_ns: u64,
-    /// Whether the input was already complete.
+    /// Whether the input was already complete (then it is left as it is).
     pub was_complete: bool,
+    /// Where the original bytes were kept (`FILE.mcap.orig`): a recovered file holds
+    /// only what could be read, so what could not is never thrown away.
+    pub original: Option<std::path::PathBuf>,
 }
 
 /// Rewrites a file cut short (crash, power loss, full disk) into a complete MCAP with
-/// every message up to the last intact record, replacing it in place (through a
-/// temporary file and a rename, so the original survives a failure).
+/// every message up to the last intact record, in place (through a temporary file and
+/// a rename, so the original survives a failure); the original bytes are kept beside
+/// it as `FILE.mcap.orig`. A complete file is left untouched.
 pub fn recover(path: &Path) -> Result<RecoverReport, ReadError> {
     let log = LogFile::open_alone(path)?;
     let was_complete = log.is_complete();
+    if was_complete {
+        let messages = mcap::Summary::read(&log.data)
+            .ok()
+            .flatten()
+            .and_then(|s| s.stats)
+            .map_or(0, |st| st.message_count);
+        return Ok(RecoverReport {
+            messages,
+            last_ns: 0,
+            was_complete,
+            original: None,
+        });
+    }
     let tmp = path.with_extension("mcap.recovering");
     let io = |source| ReadError::Io {
         file: tmp.clone(),
@@ -365,6 +382,7 @@ pub fn recover(path: &Path) -> Result<RecoverReport, ReadError> {
         messages: 0,
         last_ns: 0,
         was_complete,
+        original: None,
     };
     let stream = mcap::MessageStream::new_with_options(
         &log.data,
@@ -407,9 +425,54 @@ pub fn recover(path: &Path) -> Result<RecoverReport, ReadError> {
     }
     w.finish().map_err(fmt)?;
     drop(w);
-    std::fs::rename(&tmp, path).map_err(|source| ReadError::Io {
-        file: path.to_path_buf(),
-        source,
-    })?;
+    drop(log);
+    if report.messages == 0 {
+        // Nothing readable: the file is left as it is (it may be something else).
+        let _ = std::fs::remove_file(&tmp);
+        return Err(ReadError::Format {
+            file: path.to_path_buf(),
+            reason: "no readable message in it: left as it is".into(),
+        });
+    }
+    let orig = path.with_extension("mcap.orig");
+    let mv = |from: &Path, to: &Path| {
+        std::fs::rename(from, to).map_err(|source| ReadError::Io {
+            file: to.to_path_buf(),
+            source,
+        })
+    };
+    mv(path, &orig)?;
+    mv(&tmp, path)?;
+    report.original = Some(orig);
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// 64 KiB of noise, with and without the MCAP magic in front: refused, not touched.
+    #[test]
+    fn recover_never_rewrites_what_it_cannot_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+        let noise: Vec<u8> = (0..65_536)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                (x >> 24) as u8
+            })
+            .collect();
+        let mut with_magic = mcap::MAGIC.to_vec();
+        with_magic.extend_from_slice(&noise);
+        for (name, bytes) in [("noise.mcap", &noise), ("magic.mcap", &with_magic)] {
+            let p = dir.path().join(name);
+            std::fs::write(&p, bytes).unwrap();
+            assert!(recover(&p).is_err(), "{name}");
+            assert_eq!(&std::fs::read(&p).unwrap(), bytes, "{name} was changed");
+            assert!(!p.with_extension("mcap.orig").exists());
+            assert!(!p.with_extension("mcap.recovering").exists());
+        }
+    }
 }

@@ -219,7 +219,7 @@ pub fn viwo_wheel_command_schema() -> Schema {
     Schema {
         name: "viwo_msgs/msg/WheelCommand",
         text:
-            "uint64 t_host_ns\nfloat32 left_rad_s\nfloat32 right_rad_s\nuint16 ttl_ms\nuint8 seq\n"
+            "uint64 t_host_ns\nfloat32 left_rad_s\nfloat32 right_rad_s\nuint16 ttl_ms\nuint8 seq\nuint32 source\n"
                 .into(),
     }
 }
@@ -230,7 +230,8 @@ pub fn encode_wheel_command(c: &viwo_bus::WheelCommandMsg, w: &mut CdrWriter) {
         .f32(c.left_rad_s)
         .f32(c.right_rad_s)
         .u16(c.ttl_ms)
-        .u8(c.seq);
+        .u8(c.seq)
+        .u32(c.source);
 }
 
 /// Back from `viwo_msgs/WheelCommand`.
@@ -242,6 +243,7 @@ pub fn decode_wheel_command(b: &[u8]) -> Result<viwo_bus::WheelCommandMsg, CdrEr
         right_rad_s: r.f32()?,
         ttl_ms: r.u16()?,
         seq: r.u8()?,
+        source: r.u32()?,
         ..Default::default()
     })
 }
@@ -647,21 +649,13 @@ mod tests {
             right_rad_s: -0.25,
             ttl_ms: 300,
             seq: 7,
+            source: 4242,
             ..Default::default()
         };
         let mut w = CdrWriter::new();
         encode_wheel_command(&c, &mut w);
         let back = decode_wheel_command(w.bytes()).unwrap();
-        assert_eq!(
-            (
-                back.t_host_ns,
-                back.left_rad_s,
-                back.right_rad_s,
-                back.ttl_ms,
-                back.seq
-            ),
-            (c.t_host_ns, c.left_rad_s, c.right_rad_s, c.ttl_ms, c.seq)
-        );
+        assert_eq!(back, c);
         assert!(decode_wheel_command(&w.bytes()[..10]).is_err());
     }
 

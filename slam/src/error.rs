@@ -43,6 +43,9 @@ pub enum SlamError {
     /// The fusion filter refused its configuration (offline runs).
     #[error("fusion filter: {0}")]
     Fusion(String),
+    /// A map product (the occupancy grid) could not be built.
+    #[error("map: {0}")]
+    Map(String),
     /// A dataset could not be read.
     #[error("dataset {path}: {message}")]
     Dataset {

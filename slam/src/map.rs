@@ -143,25 +143,52 @@ impl OccupancyGrid {
     }
 }
 
+/// The most cells a grid may have (8192 × 8192: 410 m square at 5 cm). A map that spans
+/// more is refused by name rather than allocated: a corrupt pose in a map database must
+/// not take the process down.
+pub const MAX_GRID_CELLS: usize = 8192 * 8192;
+
+/// Points and poses farther than this from the map origin are ignored, m: the integer
+/// cell arithmetic stays far from overflow at any resolution the configuration allows.
+pub const MAX_GRID_EXTENT_M: f64 = 10_000.0;
+
 /// Builds the occupancy grid from `(T_map_camera, cloud)` of every node.
+///
+/// # Errors
+///
+/// A message naming the size when the map spans more than [`MAX_GRID_CELLS`].
 pub fn occupancy_grid<'a>(
     cfg: &GridConfig,
     nodes: impl IntoIterator<Item = (Isometry3<f64>, &'a [CloudPoint])>,
-) -> OccupancyGrid {
-    let res = cfg.resolution_m.max(0.005);
+) -> Result<OccupancyGrid, String> {
+    let res = if cfg.resolution_m.is_finite() {
+        cfg.resolution_m.max(0.005)
+    } else {
+        0.05
+    };
+    let range = if cfg.max_range_m.is_finite() {
+        cfg.max_range_m.min(100.0)
+    } else {
+        4.0
+    };
     let mut hits: HashMap<(i32, i32), (u32, u32)> = HashMap::new();
     let cell = |x: f64, y: f64| ((x / res).floor() as i32, (y / res).floor() as i32);
+    let inside = |x: f64, y: f64| x.abs() <= MAX_GRID_EXTENT_M && y.abs() <= MAX_GRID_EXTENT_M;
     for (pose, cloud) in nodes {
         let o = pose.translation.vector;
+        if !(inside(o.x, o.y) && o.z.is_finite()) {
+            continue;
+        }
         let oc = cell(o.x, o.y);
         for cp in cloud {
             let pc =
                 nalgebra::Vector3::new(f64::from(cp.p[0]), f64::from(cp.p[1]), f64::from(cp.p[2]));
-            if pc.norm() > cfg.max_range_m {
+            let d = pc.norm();
+            if !d.is_finite() || d > range {
                 continue;
             }
             let p = pose * Point3::from(pc);
-            if p.z > cfg.max_obstacle_height_m {
+            if !p.z.is_finite() || p.z > cfg.max_obstacle_height_m || !inside(p.x, p.y) {
                 continue;
             }
             let c = cell(p.x, p.y);
@@ -192,13 +219,13 @@ pub fn occupancy_grid<'a>(
         }
     }
     if hits.is_empty() {
-        return OccupancyGrid {
+        return Ok(OccupancyGrid {
             resolution_m: res,
             origin: [0.0, 0.0],
             width: 0,
             height: 0,
             cells: Vec::new(),
-        };
+        });
     }
     let (mut x0, mut y0, mut x1, mut y1) = (i32::MAX, i32::MAX, i32::MIN, i32::MIN);
     for &(x, y) in hits.keys() {
@@ -208,6 +235,15 @@ pub fn occupancy_grid<'a>(
         y1 = y1.max(y);
     }
     let (w, h) = ((x1 - x0 + 1) as usize, (y1 - y0 + 1) as usize);
+    if w.checked_mul(h).is_none_or(|n| n > MAX_GRID_CELLS) {
+        return Err(format!(
+            "the map spans {w} × {h} cells of {res} m ({:.0} m × {:.0} m), more than the \
+             {MAX_GRID_CELLS}-cell cap of a grid: a corrupt keyframe pose, or a coarser \
+             grid.resolution_m",
+            w as f64 * res,
+            h as f64 * res
+        ));
+    }
     let mut cells = vec![Cell::Unknown; w * h];
     for (&(x, y), &(hit, miss)) in &hits {
         let i = (y - y0) as usize * w + (x - x0) as usize;
@@ -220,13 +256,13 @@ pub fn occupancy_grid<'a>(
             Cell::Unknown
         };
     }
-    OccupancyGrid {
+    Ok(OccupancyGrid {
         resolution_m: res,
         origin: [f64::from(x0) * res, f64::from(y0) * res],
         width: w,
         height: h,
         cells,
-    }
+    })
 }
 
 /// A coloured point of the dense cloud, map frame.
@@ -339,4 +375,67 @@ pub fn write_tum(path: &Path, poses: &[(i64, Isometry3<f64>)]) -> Result<(), Sla
             .map_err(io_err(path))?;
     }
     w.flush().map_err(io_err(path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn wall() -> Vec<CloudPoint> {
+        // A camera looking along +z (the optical axis) at a wall 2 m ahead.
+        (0..50)
+            .map(|i| CloudPoint {
+                p: [-0.5 + i as f32 * 0.02, 0.0, 2.0],
+                rgb: [0; 3],
+            })
+            .collect()
+    }
+
+    /// The camera 0.3 m up, looking along the map's +x.
+    fn at(x: f64, y: f64) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            nalgebra::Translation3::new(x, y, 0.3),
+            nalgebra::UnitQuaternion::from_euler_angles(
+                -std::f64::consts::FRAC_PI_2,
+                0.0,
+                -std::f64::consts::FRAC_PI_2,
+            ),
+        )
+    }
+
+    #[test]
+    fn corrupt_poses_do_not_overflow_the_grid_or_allocate_it_unbounded() {
+        let cfg = GridConfig {
+            max_obstacle_height_m: 1.0,
+            min_obstacle_height_m: -1.0,
+            min_hits: 1,
+            ..GridConfig::default()
+        };
+        let cloud = wall();
+        let g = occupancy_grid(&cfg, [(at(0.0, 0.0), cloud.as_slice())]).unwrap();
+        assert!(g.counts().1 > 0, "the wall is occupied");
+        // A pose at 1e12 m or NaN (a corrupt database row) is left out.
+        let nan = at(f64::NAN, 0.0);
+        let far = at(1e12, -1e12);
+        let g2 = occupancy_grid(
+            &cfg,
+            [
+                (at(0.0, 0.0), cloud.as_slice()),
+                (far, cloud.as_slice()),
+                (nan, cloud.as_slice()),
+            ],
+        )
+        .unwrap();
+        assert_eq!((g2.width, g2.height), (g.width, g.height));
+        // Two keyframes 8 km apart: 160 000² cells, refused by name.
+        let e = occupancy_grid(
+            &cfg,
+            [
+                (at(0.0, 0.0), cloud.as_slice()),
+                (at(8000.0, 8000.0), cloud.as_slice()),
+            ],
+        )
+        .unwrap_err();
+        assert!(e.contains("cells") && e.contains("corrupt"), "{e}");
+    }
 }

@@ -2098,10 +2098,8 @@ impl Slam {
     /// The occupancy grid of the whole map.
     pub fn occupancy_grid(&self) -> Result<OccupancyGrid, SlamError> {
         let c = self.clouds()?;
-        Ok(map::occupancy_grid(
-            &self.cfg.grid,
-            c.iter().map(|(p, v)| (*p, v.as_slice())),
-        ))
+        map::occupancy_grid(&self.cfg.grid, c.iter().map(|(p, v)| (*p, v.as_slice())))
+            .map_err(SlamError::Map)
     }
 }
 

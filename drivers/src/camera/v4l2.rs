@@ -266,10 +266,16 @@ fn c_text(bytes: &[u8]) -> String {
 }
 
 /// Issues one ioctl on `fd` with `arg`.
-fn ioctl<T>(fd: i32, request: vidioc::_IOC_TYPE, arg: &mut T) -> io::Result<()> {
-    // SAFETY: every request used in this module takes a pointer to exactly the struct type
-    // passed with it (the pairs are fixed by the kernel UAPI: QUERYCAP ↔ v4l2_capability,
-    // S_FMT ↔ v4l2_format, ...); `arg` is a live, exclusively borrowed value of that type.
+///
+/// # Safety
+///
+/// `request` must take a pointer to exactly `T` (the kernel UAPI fixes the pairs:
+/// QUERYCAP ↔ `v4l2_capability`, S_FMT ↔ `v4l2_format`, ...): the kernel reads and
+/// writes `size_of::<T>()` bytes through it, and whatever pointers `T` holds must be
+/// valid for the request.
+unsafe fn ioctl<T>(fd: i32, request: vidioc::_IOC_TYPE, arg: &mut T) -> io::Result<()> {
+    // SAFETY: the caller guarantees the request/type pair; `arg` is a live, exclusively
+    // borrowed value of that type.
     unsafe { v4l2_api::ioctl(fd, request, arg as *mut T as *mut c_void) }
 }
 
@@ -317,7 +323,8 @@ impl Stream {
         req.count = count;
         req.type_ = BUF_TYPE_VIDEO_CAPTURE;
         req.memory = MEMORY_MMAP;
-        ioctl(fd, vidioc::VIDIOC_REQBUFS, &mut req)?;
+        // SAFETY: VIDIOC_REQBUFS takes a v4l2_requestbuffers, which `req` is.
+        unsafe { ioctl(fd, vidioc::VIDIOC_REQBUFS, &mut req) }?;
         if req.count < 2 {
             return Err(io::Error::other(format!(
                 "the driver granted {} buffers, at least 2 are needed",
@@ -329,7 +336,8 @@ impl Stream {
             buf.index = index;
             buf.type_ = BUF_TYPE_VIDEO_CAPTURE;
             buf.memory = MEMORY_MMAP;
-            ioctl(fd, vidioc::VIDIOC_QUERYBUF, &mut buf)?;
+            // SAFETY: VIDIOC_QUERYBUF takes a v4l2_buffer, which `buf` is.
+            unsafe { ioctl(fd, vidioc::VIDIOC_QUERYBUF, &mut buf) }?;
             let len = buf.length as usize;
             // SAFETY: the union member `offset` is the one the kernel fills for MMAP
             // buffers; reading a u32 from it is always defined.
@@ -352,7 +360,8 @@ impl Stream {
             s.queue(index)?;
         }
         let mut typ = BUF_TYPE_VIDEO_CAPTURE;
-        ioctl(fd, vidioc::VIDIOC_STREAMON, &mut typ)?;
+        // SAFETY: VIDIOC_STREAMON takes the buffer type (a u32), which `typ` is.
+        unsafe { ioctl(fd, vidioc::VIDIOC_STREAMON, &mut typ) }?;
         s.streaming = true;
         Ok(s)
     }
@@ -366,7 +375,8 @@ impl Stream {
         buf.index = index;
         buf.type_ = BUF_TYPE_VIDEO_CAPTURE;
         buf.memory = MEMORY_MMAP;
-        ioctl(self.fd(), vidioc::VIDIOC_QBUF, &mut buf)
+        // SAFETY: VIDIOC_QBUF takes a v4l2_buffer, which `buf` is.
+        unsafe { ioctl(self.fd(), vidioc::VIDIOC_QBUF, &mut buf) }
     }
 
     /// A filled buffer, or None if none is ready (the fd is non-blocking).
@@ -374,7 +384,8 @@ impl Stream {
         let mut buf: v4l2_buffer = zeroed();
         buf.type_ = BUF_TYPE_VIDEO_CAPTURE;
         buf.memory = MEMORY_MMAP;
-        match ioctl(self.fd(), vidioc::VIDIOC_DQBUF, &mut buf) {
+        // SAFETY: VIDIOC_DQBUF takes a v4l2_buffer, which `buf` is.
+        match unsafe { ioctl(self.fd(), vidioc::VIDIOC_DQBUF, &mut buf) } {
             Ok(()) => Ok(Some(buf)),
             Err(e) if e.kind() == io::ErrorKind::WouldBlock => Ok(None),
             Err(e) => Err(e),
@@ -402,7 +413,8 @@ impl Drop for Stream {
         let fd = self.handle.fd();
         if self.streaming {
             let mut typ = BUF_TYPE_VIDEO_CAPTURE;
-            let _ = ioctl(fd, vidioc::VIDIOC_STREAMOFF, &mut typ);
+            // SAFETY: VIDIOC_STREAMOFF takes the buffer type (a u32), which `typ` is.
+            let _ = unsafe { ioctl(fd, vidioc::VIDIOC_STREAMOFF, &mut typ) };
         }
         for &(ptr, len) in &self.maps {
             // SAFETY: unmaps a mapping made in `new`; no slice into it outlives `&self`.
@@ -412,7 +424,8 @@ impl Drop for Stream {
             let mut req: v4l2_requestbuffers = zeroed();
             req.type_ = BUF_TYPE_VIDEO_CAPTURE;
             req.memory = MEMORY_MMAP;
-            let _ = ioctl(fd, vidioc::VIDIOC_REQBUFS, &mut req);
+            // SAFETY: VIDIOC_REQBUFS takes a v4l2_requestbuffers, which `req` is.
+            let _ = unsafe { ioctl(fd, vidioc::VIDIOC_REQBUFS, &mut req) };
         }
     }
 }
@@ -661,7 +674,8 @@ impl V4l2Source {
         let fd = dev.handle().fd();
 
         let mut cap: v4l2_capability = zeroed();
-        ioctl(fd, vidioc::VIDIOC_QUERYCAP, &mut cap).map_err(|e| CameraError::Open {
+        // SAFETY: VIDIOC_QUERYCAP takes a v4l2_capability, which `cap` is.
+        unsafe { ioctl(fd, vidioc::VIDIOC_QUERYCAP, &mut cap) }.map_err(|e| CameraError::Open {
             message: format!("{path} is not a V4L2 device (VIDIOC_QUERYCAP failed)"),
             source: e,
             hint: "check that `device` names a /dev/videoN node".into(),
@@ -708,10 +722,13 @@ impl V4l2Source {
         fmt.fmt.pix.height = self.cfg.height;
         fmt.fmt.pix.pixelformat = u32::from_le_bytes(want);
         fmt.fmt.pix.field = FIELD_NONE;
-        ioctl(fd, vidioc::VIDIOC_S_FMT, &mut fmt).map_err(|e| busy_or(path, e, "VIDIOC_S_FMT"))?;
+        // SAFETY: VIDIOC_S_FMT takes a v4l2_format, which `fmt` is.
+        unsafe { ioctl(fd, vidioc::VIDIOC_S_FMT, &mut fmt) }
+            .map_err(|e| busy_or(path, e, "VIDIOC_S_FMT"))?;
         let mut got: v4l2_format = zeroed();
         got.type_ = BUF_TYPE_VIDEO_CAPTURE;
-        ioctl(fd, vidioc::VIDIOC_G_FMT, &mut got).map_err(|e| CameraError::Io {
+        // SAFETY: VIDIOC_G_FMT takes a v4l2_format, which `got` is.
+        unsafe { ioctl(fd, vidioc::VIDIOC_G_FMT, &mut got) }.map_err(|e| CameraError::Io {
             device: path.into(),
             what: "VIDIOC_G_FMT",
             source: e,
@@ -984,7 +1001,8 @@ fn offered(fd: i32, want: [u8; 4]) -> String {
         let mut d: v4l2_fmtdesc = zeroed();
         d.index = index;
         d.type_ = BUF_TYPE_VIDEO_CAPTURE;
-        if ioctl(fd, vidioc::VIDIOC_ENUM_FMT, &mut d).is_err() {
+        // SAFETY: VIDIOC_ENUM_FMT takes a v4l2_fmtdesc, which `d` is.
+        if unsafe { ioctl(fd, vidioc::VIDIOC_ENUM_FMT, &mut d) }.is_err() {
             break;
         }
         out.push(fourcc_str(d.pixelformat.to_le_bytes()));
@@ -994,7 +1012,8 @@ fn offered(fd: i32, want: [u8; 4]) -> String {
         let mut s: v4l2_frmsizeenum = zeroed();
         s.index = index;
         s.pixel_format = u32::from_le_bytes(want);
-        if ioctl(fd, vidioc::VIDIOC_ENUM_FRAMESIZES, &mut s).is_err() {
+        // SAFETY: VIDIOC_ENUM_FRAMESIZES takes a v4l2_frmsizeenum, which `s` is.
+        if unsafe { ioctl(fd, vidioc::VIDIOC_ENUM_FRAMESIZES, &mut s) }.is_err() {
             break;
         }
         if s.type_ != FRMSIZE_TYPE_DISCRETE {
@@ -1023,13 +1042,15 @@ fn offered(fd: i32, want: [u8; 4]) -> String {
 fn set_frame_rate(fd: i32, path: &str, fps: u32) -> Result<f64, CameraError> {
     let mut parm: v4l2_streamparm = zeroed();
     parm.type_ = BUF_TYPE_VIDEO_CAPTURE;
-    let _ = ioctl(fd, vidioc::VIDIOC_G_PARM, &mut parm);
+    // SAFETY: VIDIOC_G_PARM takes a v4l2_streamparm, which `parm` is.
+    let _ = unsafe { ioctl(fd, vidioc::VIDIOC_G_PARM, &mut parm) };
     // SAFETY: `capture` is the union member for capture buffer types.
     let can_set = unsafe { parm.parm.capture.capability } & CAP_TIMEPERFRAME != 0;
     if can_set {
         parm.parm.capture.timeperframe.numerator = 1;
         parm.parm.capture.timeperframe.denominator = fps;
-        ioctl(fd, vidioc::VIDIOC_S_PARM, &mut parm).map_err(|e| CameraError::Io {
+        // SAFETY: VIDIOC_S_PARM takes a v4l2_streamparm, which `parm` is.
+        unsafe { ioctl(fd, vidioc::VIDIOC_S_PARM, &mut parm) }.map_err(|e| CameraError::Io {
             device: path.into(),
             what: "VIDIOC_S_PARM (frame rate)",
             source: e,
@@ -1037,7 +1058,8 @@ fn set_frame_rate(fd: i32, path: &str, fps: u32) -> Result<f64, CameraError> {
     }
     let mut got: v4l2_streamparm = zeroed();
     got.type_ = BUF_TYPE_VIDEO_CAPTURE;
-    let actual = match ioctl(fd, vidioc::VIDIOC_G_PARM, &mut got) {
+    // SAFETY: VIDIOC_G_PARM takes a v4l2_streamparm, which `got` is.
+    let actual = match unsafe { ioctl(fd, vidioc::VIDIOC_G_PARM, &mut got) } {
         Ok(()) => {
             // SAFETY: `capture` is the union member for capture buffer types.
             let tpf = unsafe { got.parm.capture.timeperframe };
@@ -1071,7 +1093,8 @@ fn set_frame_rate(fd: i32, path: &str, fps: u32) -> Result<f64, CameraError> {
 fn read_exposure_us(fd: i32) -> Option<u32> {
     let mut c: v4l2_control = zeroed();
     c.id = CID_EXPOSURE_ABSOLUTE;
-    ioctl(fd, vidioc::VIDIOC_G_CTRL, &mut c).ok()?;
+    // SAFETY: VIDIOC_G_CTRL takes a ?, which `c` is.
+    unsafe { ioctl(fd, vidioc::VIDIOC_G_CTRL, &mut c) }.ok()?;
     u32::try_from(c.value).ok().map(|v| v.saturating_mul(100))
 }
 

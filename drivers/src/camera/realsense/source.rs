@@ -164,16 +164,19 @@ impl D435Source {
     }
 }
 
-/// Pixel data of a librealsense frame.
+/// Pixel data of a librealsense frame (empty when librealsense gives no buffer).
 fn frame_bytes<K>(f: &realsense_rust::frame::ImageFrame<K>) -> &[u8] {
     let n = f.get_data_size();
-    // SAFETY: librealsense guarantees that the frame's data buffer of `get_data_size()`
-    // bytes stays valid and unchanged while the frame is referenced; `f` holds that
-    // reference for the lifetime of the returned slice.
-    unsafe {
-        let p = f.get_data() as *const std::os::raw::c_void as *const u8;
-        std::slice::from_raw_parts(p, n)
+    let p = f.get_data() as *const std::os::raw::c_void as *const u8;
+    // A frame without data (an error inside librealsense) is a null pointer; the caller
+    // refuses a frame whose size is not the stream's.
+    if p.is_null() || n == 0 || n > isize::MAX as usize {
+        return &[];
     }
+    // SAFETY: `p` is non-null and librealsense guarantees that the frame's data buffer of
+    // `get_data_size()` bytes stays valid and unchanged while the frame is referenced;
+    // `f` holds that reference for the lifetime of the returned slice.
+    unsafe { std::slice::from_raw_parts(p, n) }
 }
 
 impl CameraSource for D435Source {
