@@ -243,7 +243,8 @@ pub fn decode_wheel_command(b: &[u8]) -> Result<viwo_bus::WheelCommandMsg, CdrEr
         right_rad_s: r.f32()?,
         ttl_ms: r.u16()?,
         seq: r.u8()?,
-        source: r.u32()?,
+        // Logs written before the field have none: the anonymous source.
+        source: r.u32().unwrap_or(0),
         ..Default::default()
     })
 }

@@ -167,7 +167,9 @@ impl D435Source {
 /// Pixel data of a librealsense frame (empty when librealsense gives no buffer).
 fn frame_bytes<K>(f: &realsense_rust::frame::ImageFrame<K>) -> &[u8] {
     let n = f.get_data_size();
-    let p = f.get_data() as *const std::os::raw::c_void as *const u8;
+    // SAFETY: `get_data` only reads the frame's data pointer from librealsense; `f` is a
+    // live frame.
+    let p = unsafe { f.get_data() } as *const std::os::raw::c_void as *const u8;
     // A frame without data (an error inside librealsense) is a null pointer; the caller
     // refuses a frame whose size is not the stream's.
     if p.is_null() || n == 0 || n > isize::MAX as usize {
