@@ -5,7 +5,7 @@
 //! step is the check that the kernel has CAN at all, done before any thread starts so
 //! that viwod exits with that reason instead of retrying an interface that cannot exist.
 
-use viwo_bus::{WheelCommandFate, WheelCommandMsg, WheelSample};
+use viwo_bus::WheelSample;
 use viwo_drivers::stm32_can::{SocketCanConnector, Stm32CanDriver, probe_can_support};
 use viwo_sim::Stm32Model;
 use viwo_sim::can::{CanPort, CanSimOptions, spawn_can_device};
@@ -80,25 +80,11 @@ pub fn spawn_wheel_can(
     drv_cfg.interface = Some(interface.clone());
     let reader = spawner.spawn_component("wheel", Some("wheel"), move |cx| {
         let out = BusOutputs::<WheelSample>::new(cx.bus).map_err(|e| e.to_string())?;
-        let commands = cx
-            .bus
-            .subscriber::<WheelCommandMsg>()
-            .map_err(|e| e.to_string())?;
         let limits = drv_cfg.commands;
         let connector = SocketCanConnector::new(&interface);
         let d = Stm32CanDriver::new(drv_cfg, connector, cx.clock.clone(), out)
             .map_err(|e| e.to_string())?;
-        let fates = cx
-            .bus
-            .publisher::<WheelCommandFate>()
-            .map_err(|e| e.to_string())?;
-        Ok(Commanded::new(
-            d,
-            commands,
-            Box::new(fates),
-            cx.clock.clone(),
-            limits,
-        ))
+        Commanded::on_bus(d, cx.bus, cx.clock.clone(), limits).map_err(|e| e.to_string())
     })?;
     Ok((reader, sim))
 }

@@ -10,8 +10,7 @@ use std::time::Duration;
 
 use viwo_bus::{
     Bus, DeviceHealth, DeviceKind, ImuSample, Publisher, Server, SimCommand, SimCommandAck,
-    SimFault, SimTruth, StaticTransform, SystemHealth, WheelCommandFate, WheelCommandMsg,
-    WheelSample,
+    SimFault, SimTruth, StaticTransform, SystemHealth, WheelSample,
 };
 use viwo_core::time::{Clock, MonotonicClock};
 use viwo_drivers::hi226::Hi226Driver;
@@ -328,23 +327,9 @@ fn spawn_wheel(cfg: &Config, port: String, spawner: &Spawner) -> Result<Running,
     spawner.spawn_component("wheel", Some("wheel"), move |cx| {
         let limits = drv_cfg.commands;
         let out = BusOutputs::<WheelSample>::new(cx.bus).map_err(|e| e.to_string())?;
-        let commands = cx
-            .bus
-            .subscriber::<WheelCommandMsg>()
-            .map_err(|e| e.to_string())?;
         let d = Stm32Driver::new(drv_cfg, connector, cx.clock.clone(), out)
             .map_err(|e| e.to_string())?;
-        let fates = cx
-            .bus
-            .publisher::<WheelCommandFate>()
-            .map_err(|e| e.to_string())?;
-        Ok(Commanded::new(
-            d,
-            commands,
-            Box::new(fates),
-            cx.clock.clone(),
-            limits,
-        ))
+        Commanded::on_bus(d, cx.bus, cx.clock.clone(), limits).map_err(|e| e.to_string())
     })
 }
 

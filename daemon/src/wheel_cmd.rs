@@ -179,6 +179,29 @@ where
     }
 }
 
+impl<D> Commanded<D, Subscriber<WheelCommandMsg>>
+where
+    D: Component<Error = DriverError> + WheelCommandSink,
+{
+    /// Wraps `inner` with the command path on `bus`: commands from `wheel_cmd`, their
+    /// fates onto `wheel_cmd_fate` (the serial and the CAN wheel thread alike).
+    pub fn on_bus(
+        inner: D,
+        bus: &viwo_bus::Bus,
+        clock: Arc<dyn Clock>,
+        limits: CommandLimits,
+    ) -> Result<Self, viwo_bus::BusError> {
+        let fates = bus.publisher::<WheelCommandFate>()?;
+        Ok(Commanded::new(
+            inner,
+            bus.subscriber::<WheelCommandMsg>()?,
+            Box::new(fates),
+            clock,
+            limits,
+        ))
+    }
+}
+
 impl<D, S> Component for Commanded<D, S>
 where
     D: Component<Error = DriverError> + WheelCommandSink,
