@@ -546,7 +546,7 @@ impl ClockTranslator {
             self.line = Line::through(p, self.line.rate_m1);
         }
         self.last = Stamp {
-            t_host_ns: self.stamp_of(x, t_rx_ns),
+            t_host_ns: self.after_last(self.stamp_of(x, t_rx_ns)),
             t_device_ns: dev_ns,
             index: n,
             dropped_before,
@@ -736,7 +736,7 @@ impl ClockTranslator {
         self.err = ErrModel::default();
         self.late_since = None;
         self.last = Stamp {
-            t_host_ns: self.stamp_of(dev_ns, t_rx_ns),
+            t_host_ns: self.after_last(self.stamp_of(dev_ns, t_rx_ns)),
             t_device_ns: dev_ns,
             index: 0,
             dropped_before: 0,
@@ -817,6 +817,17 @@ impl ClockTranslator {
         let m = self.wrap_ticks as i128;
         let signed = if 2 * d >= m { d - m } else { d };
         i128::from(ep.dev_ns_last) + signed * i128::from(self.cfg.tick_ns)
+    }
+
+    /// Samples are taken in the order they are read: a stamp is never at or before the
+    /// previous one, even when the line moves back (a reset inside a burst of frames
+    /// read together, all capped at the one receive time). The next samples catch up
+    /// with the line within a few periods.
+    fn after_last(&self, t_host_ns: u64) -> u64 {
+        if self.last.t_host_ns == 0 {
+            return t_host_ns;
+        }
+        t_host_ns.max(self.last.t_host_ns + 1)
     }
 
     fn stamp_of(&self, x: u64, t_rx_ns: u64) -> u64 {
@@ -1087,6 +1098,68 @@ mod tests {
             Some(9_000_000_000)
         );
         assert_eq!(t.translate_raw(5_000_000 + 1_000), Some(7_001_000_000));
+    }
+
+    #[test]
+    fn stamps_strictly_increase_under_heavy_receive_delay_and_latency_changes() {
+        // A loaded host: an IMU-like device (1 ms counter, 5 ms period, phase from the
+        // numbering) read up to 40 ms late, in bursts of frames read together (one
+        // receive time), with resets from lateness and moving ping latency: no stamp
+        // may repeat or go back, or the filter downstream drops the sample.
+        for cfg in [
+            cfg_us(),
+            TranslatorConfig {
+                tick_ns: 1_000_000,
+                nominal_period_ns: Some(5_000_000),
+                recover_phase: true,
+                max_skew_ppm: 1000.0,
+                fixed_latency_ns: 1_800_000,
+                ..TranslatorConfig::default()
+            },
+        ] {
+            let mut t = ClockTranslator::new(cfg.clone()).unwrap();
+            let (tick, period) = (cfg.tick_ns, cfg.nominal_period_ns.unwrap());
+            let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+            let mut rnd = move || {
+                seed ^= seed << 13;
+                seed ^= seed >> 7;
+                seed ^= seed << 17;
+                seed
+            };
+            let (mut last, mut rx_last) = (0u64, 0u64);
+            for k in 0..20_000u64 {
+                let dev_ns = 5_000_000_000 + k * period;
+                let taken = 7_000_000_000 + k * period;
+                // bursts: the reader sleeps up to 40 ms, then reads all that waited
+                // and once a 2 s stall that looks like a device reset (late > 100 ms)
+                let long_stall = (10_000..10_400).contains(&k);
+                let stall = match (k / 50) % 4 {
+                    _ if long_stall => 150_000_000,
+                    1 => 40_000_000,
+                    2 => rnd() % 12_000_000,
+                    _ => rnd() % 1_500_000,
+                };
+                let mut rx = (taken + cfg.fixed_latency_ns + stall).max(rx_last);
+                if long_stall || (k / 50) % 4 == 1 {
+                    rx = rx.next_multiple_of(40_000_000).max(rx_last);
+                }
+                rx_last = rx;
+                let s = t.update((dev_ns / tick) as u32, rx);
+                assert!(
+                    s.t_host_ns > last,
+                    "sample {k}: {} after {last}",
+                    s.t_host_ns
+                );
+                last = s.t_host_ns;
+                if k % 20 == 0 {
+                    let lat = 200_000 + rnd() % 6_000_000;
+                    let t1 = rx + 50_000;
+                    let dev = (dev_ns + 50_000 + lat) / tick;
+                    let _ = t.add_two_way(t1, dev as u32, t1 + 2 * lat);
+                }
+            }
+            assert!(t.resets() >= 1, "the long stall is a reset");
+        }
     }
 
     #[test]
