@@ -1117,7 +1117,7 @@ mod tests {
                 ..TranslatorConfig::default()
             },
         ] {
-            let mut t = ClockTranslator::new(cfg.clone()).unwrap();
+            let mut t = ClockTranslator::new(cfg).unwrap();
             let (tick, period) = (cfg.tick_ns, cfg.nominal_period_ns.unwrap());
             let mut seed = 0x9e37_79b9_7f4a_7c15u64;
             let mut rnd = move || {

@@ -106,7 +106,13 @@ fn main() -> ExitCode {
         tracing::info!(config = %p.display(), "configuration loaded");
     }
     let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+    // SIGHUP (the terminal of a viwod started by hand closed, e.g. an ssh logout) is a
+    // clean stop too: the map and the log are saved and closed, not lost.
+    for sig in [
+        signal_hook::consts::SIGINT,
+        signal_hook::consts::SIGTERM,
+        signal_hook::consts::SIGHUP,
+    ] {
         if let Err(e) = signal_hook::flag::register(sig, stop.clone()) {
             eprintln!("viwod: cannot install the signal handler: {e}");
             return ExitCode::from(1);

@@ -361,8 +361,17 @@ impl SlamThread {
             depth: frame.depth(),
         };
         slam.set_filter_refusing(self.filter_refusing);
+        let failed_before = slam.stats().checkpoint_errors;
         let r = slam.process_frame_guess(&view, odom.as_ref())?;
         self.counts.processed += 1;
+        if slam.stats().checkpoint_errors > failed_before {
+            tracing::error!(
+                map = ?self.cfg.map_db,
+                error = slam.checkpoint_error().unwrap_or(""),
+                failed = slam.stats().checkpoint_errors,
+                "map checkpoint failed; mapping goes on, the next checkpoint retries"
+            );
+        }
         if self.last_status != Some(r.status) {
             tracing::info!(status = ?r.status, inliers = r.inliers, "tracking state");
             self.last_status = Some(r.status);
@@ -511,7 +520,16 @@ impl Component for SlamThread {
     }
 
     fn is_fatal(&self, err: &SlamThreadError) -> bool {
-        matches!(err, SlamThreadError::Slam(SlamError::Config(_)))
+        match err {
+            SlamThreadError::Slam(SlamError::Config(_)) => true,
+            // A map file that cannot be opened (corrupt, not a map, another format
+            // version) is refused once, with its path: retrying on every camera_info
+            // cannot help. The rest of the daemon runs on without the SLAM.
+            SlamThreadError::Slam(e @ (SlamError::Db { .. } | SlamError::DbFormat { .. })) => {
+                self.slam.is_none() && !e.is_retryable()
+            }
+            _ => false,
+        }
     }
 }
 

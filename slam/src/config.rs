@@ -90,6 +90,9 @@ pub struct SlamConfig {
     pub map_db: Option<PathBuf>,
     /// Frames per second processed at most; extra frames are skipped (default 30).
     pub max_rate_hz: f64,
+    /// While mapping into `map_db`, the map is saved (one transaction) after at most
+    /// this many seconds of frames, so a crash or SIGKILL loses no more (default 10).
+    pub checkpoint_s: f64,
     /// Pixel step of the per-keyframe cloud for the maps (default 8).
     pub cloud_step_px: usize,
     /// Voxel of the exported dense cloud, m (default 0.02).
@@ -117,6 +120,7 @@ impl Default for SlamConfig {
             mode: SlamMode::Mapping,
             map_db: None,
             max_rate_hz: 30.0,
+            checkpoint_s: 10.0,
             cloud_step_px: 8,
             cloud_voxel_m: 0.02,
             features: FeatureConfig::default(),
@@ -145,6 +149,12 @@ impl SlamConfig {
         }
         if !(self.max_rate_hz.is_finite() && self.max_rate_hz > 0.0) {
             bad("max_rate_hz", "must be positive");
+        }
+        if !(self.checkpoint_s.is_finite()
+            && self.checkpoint_s > 0.0
+            && self.checkpoint_s <= 3600.0)
+        {
+            bad("checkpoint_s", "must be in (0, 3600] s");
         }
         if self.cloud_step_px == 0 || self.cloud_step_px > 64 {
             bad("cloud_step_px", "must be 1..=64");

@@ -19,6 +19,12 @@ use crate::loop_closure::BowVector;
 /// Version of the stored format.
 pub const FORMAT_VERSION: i64 = 1;
 
+/// Inserts or updates a node; NULL data keeps the stored data.
+const UPSERT_NODE: &str =
+    "INSERT INTO nodes (id, t_ns, weight, pose, data) VALUES (?1, ?2, ?3, ?4, ?5)
+     ON CONFLICT(id) DO UPDATE SET t_ns = excluded.t_ns, weight = excluded.weight,
+     pose = excluded.pose, data = COALESCE(excluded.data, nodes.data)";
+
 /// One point of a node's decimated cloud (camera frame).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CloudPoint {
@@ -254,19 +260,7 @@ impl MapDb {
             conn,
             path: path.to_path_buf(),
         };
-        let mut tables = Vec::new();
-        {
-            let mut st = db
-                .conn
-                .prepare("SELECT name FROM sqlite_master WHERE type = 'table'")
-                .map_err(|e| db.err(e))?;
-            let rows = st
-                .query_map([], |r| r.get::<_, String>(0))
-                .map_err(|e| db.err(e))?;
-            for r in rows {
-                tables.push(r.map_err(|e| db.err(e))?);
-            }
-        }
+        let tables = db.tables()?;
         if let Some(t) = ["meta", "nodes", "links"]
             .into_iter()
             .find(|t| !tables.iter().any(|x| x == t))
@@ -290,31 +284,62 @@ impl MapDb {
 
     fn init(conn: Connection, path: PathBuf) -> Result<MapDb, SlamError> {
         let db = MapDb { conn, path };
+        // Read before any write: a file that is not SQLite, not a map, or of another
+        // format version is refused as it is (no WAL switch, no tables added).
+        let tables = db.tables()?;
+        if !tables.is_empty() {
+            if !tables.iter().any(|t| t == "meta") {
+                return Err(SlamError::DbFormat {
+                    path: db.path.clone(),
+                    message: format!(
+                        "not a viwo-slam map (tables {}, no `meta`): left as it is",
+                        tables.join(", ")
+                    ),
+                });
+            }
+            match db.meta("format_version")? {
+                Some(v) if v == FORMAT_VERSION.to_string() => {}
+                v => {
+                    return Err(SlamError::DbFormat {
+                        path: db.path.clone(),
+                        message: format!(
+                            "format version {}, this build reads {FORMAT_VERSION}: map it again (the file is left as it is)",
+                            v.as_deref().unwrap_or("missing")
+                        ),
+                    });
+                }
+            }
+        }
+        // The tables and the version in one transaction: a kill while creating a map
+        // leaves an empty file, not tables without a version.
         db.conn
-            .execute_batch(
+            .execute_batch(&format!(
                 "PRAGMA journal_mode = WAL;
                  PRAGMA synchronous = NORMAL;
+                 BEGIN;
                  CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
                  CREATE TABLE IF NOT EXISTS nodes (id INTEGER PRIMARY KEY, t_ns INTEGER NOT NULL,
                      weight INTEGER NOT NULL, pose BLOB NOT NULL, data BLOB);
                  CREATE TABLE IF NOT EXISTS links (from_id INTEGER NOT NULL, to_id INTEGER NOT NULL,
                      kind INTEGER NOT NULL, t BLOB NOT NULL, info BLOB NOT NULL,
-                     PRIMARY KEY (from_id, to_id, kind));",
-            )
+                     PRIMARY KEY (from_id, to_id, kind));
+                 INSERT OR IGNORE INTO meta (key, value) VALUES ('format_version', '{FORMAT_VERSION}');
+                 COMMIT;"
+            ))
             .map_err(|e| db.err(e))?;
-        match db.meta("format_version")? {
-            None => db.set_meta("format_version", &FORMAT_VERSION.to_string())?,
-            Some(v) if v == FORMAT_VERSION.to_string() => {}
-            Some(v) => {
-                return Err(SlamError::DbFormat {
-                    path: db.path.clone(),
-                    message: format!(
-                        "format version {v}, this build reads {FORMAT_VERSION}: map it again"
-                    ),
-                });
-            }
-        }
         Ok(db)
+    }
+
+    /// Names of the tables in the file (fails naming the file if it is not SQLite).
+    fn tables(&self) -> Result<Vec<String>, SlamError> {
+        let mut st = self
+            .conn
+            .prepare("SELECT name FROM sqlite_master WHERE type = 'table' ORDER BY name")
+            .map_err(|e| self.err(e))?;
+        let rows = st
+            .query_map([], |r| r.get::<_, String>(0))
+            .map_err(|e| self.err(e))?;
+        rows.collect::<Result<Vec<_>, _>>().map_err(|e| self.err(e))
     }
 
     fn err(&self, source: rusqlite::Error) -> SlamError {
@@ -450,9 +475,7 @@ impl MapDb {
         let blob = data.map(NodeData::to_bytes);
         self.conn
             .execute(
-                "INSERT INTO nodes (id, t_ns, weight, pose, data) VALUES (?1, ?2, ?3, ?4, ?5)
-                 ON CONFLICT(id) DO UPDATE SET t_ns = excluded.t_ns, weight = excluded.weight,
-                 pose = excluded.pose, data = COALESCE(excluded.data, nodes.data)",
+                UPSERT_NODE,
                 params![
                     n.id as i64,
                     n.t_ns,
@@ -590,12 +613,45 @@ impl MapDb {
 
     /// Replaces every stored link.
     pub fn put_links(&mut self, edges: &[Edge]) -> Result<(), SlamError> {
+        self.save_graph(&[], edges, &[])
+    }
+
+    /// Writes a whole map state in one transaction: every node's pose and weight (and
+    /// its data where given; a node given without data keeps what is stored), and the
+    /// links, which replace the stored ones; the nodes of `deleted` are removed. A kill
+    /// during the save leaves the previous state (SQLite rolls the unfinished
+    /// transaction back), never a mix of the two.
+    pub fn save_graph(
+        &mut self,
+        nodes: &[(StoredNode, Option<&NodeData>)],
+        edges: &[Edge],
+        deleted: &[u64],
+    ) -> Result<(), SlamError> {
         let path = self.path.clone();
         let e = |source| SlamError::Db {
             path: path.clone(),
             source,
         };
         let tx = self.conn.transaction().map_err(e)?;
+        {
+            let mut st = tx.prepare(UPSERT_NODE).map_err(e)?;
+            for (n, data) in nodes {
+                st.execute(params![
+                    n.id as i64,
+                    n.t_ns,
+                    i64::from(n.weight),
+                    pose_bytes(&n.pose),
+                    data.map(NodeData::to_bytes)
+                ])
+                .map_err(e)?;
+            }
+        }
+        {
+            let mut st = tx.prepare("DELETE FROM nodes WHERE id = ?1").map_err(e)?;
+            for id in deleted {
+                st.execute(params![*id as i64]).map_err(e)?;
+            }
+        }
         tx.execute("DELETE FROM links", []).map_err(e)?;
         {
             let mut st = tx
@@ -655,5 +711,122 @@ impl MapDb {
     /// File size on disk, bytes (0 in memory).
     pub fn size_bytes(&self) -> u64 {
         std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn snapshot(dir: &Path) -> Vec<(String, Vec<u8>)> {
+        let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .map(|p| {
+                let name = p.file_name().unwrap().to_string_lossy().into_owned();
+                (name, std::fs::read(&p).unwrap())
+            })
+            .collect();
+        v.sort();
+        v
+    }
+
+    #[test]
+    fn a_newer_format_a_foreign_database_and_garbage_are_refused_and_left_as_they_are() {
+        let dir = tempfile::tempdir().unwrap();
+        // A map of another format version, closed cleanly (rollback journal, no WAL).
+        let newer = dir.path().join("newer.db");
+        let c = Connection::open(&newer).unwrap();
+        c.execute_batch(
+            "CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+             INSERT INTO meta VALUES ('format_version', '2');",
+        )
+        .unwrap();
+        drop(c);
+        // Some other program's database.
+        let foreign = dir.path().join("foreign.db");
+        let c = Connection::open(&foreign).unwrap();
+        c.execute_batch("CREATE TABLE photos (id INTEGER);")
+            .unwrap();
+        drop(c);
+        // Not SQLite at all.
+        let garbage = dir.path().join("garbage.db");
+        let mut seed = 7u32;
+        let bytes: Vec<u8> = (0..65_536)
+            .map(|_| {
+                seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                (seed >> 24) as u8
+            })
+            .collect();
+        std::fs::write(&garbage, &bytes).unwrap();
+        let before = snapshot(dir.path());
+        for (p, want) in [
+            (&newer, "format version 2, this build reads 1"),
+            (&foreign, "not a viwo-slam map (tables photos, no `meta`)"),
+            (&garbage, "garbage.db"),
+        ] {
+            let e = MapDb::open(p).unwrap_err().to_string();
+            assert!(e.contains(want), "{e}");
+            assert!(e.contains(&p.display().to_string()), "names the file: {e}");
+        }
+        assert_eq!(
+            snapshot(dir.path()),
+            before,
+            "no file changed, none created"
+        );
+    }
+
+    #[test]
+    fn a_new_map_gets_its_tables_and_version_and_reopens() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("map.db");
+        drop(MapDb::open(&p).unwrap());
+        let db = MapDb::open(&p).unwrap();
+        assert_eq!(db.meta("format_version").unwrap().as_deref(), Some("1"));
+        drop(db);
+        assert!(MapDb::open_read_only(&p).is_ok());
+    }
+
+    #[test]
+    fn save_graph_writes_data_once_keeps_it_without_and_deletes_nodes() {
+        let mut db = MapDb::in_memory().unwrap();
+        let node = |id: u64, x: f64| StoredNode {
+            id,
+            t_ns: id as i64,
+            weight: 1,
+            pose: Isometry3::translation(x, 0.0, 0.0),
+        };
+        let d = NodeData {
+            keypoints: vec![
+                Keypoint {
+                    x: 1.0,
+                    y: 2.0,
+                    score: 3.0
+                };
+                3
+            ],
+            descriptors: vec![[1, 2, 3, 4]; 3],
+            depth_m: vec![1.0; 3],
+            ..NodeData::default()
+        };
+        let link = Edge {
+            from: 1,
+            to: 2,
+            t: Isometry3::translation(1.0, 0.0, 0.0),
+            info: Matrix6::identity(),
+            kind: EdgeKind::Neighbor,
+        };
+        db.save_graph(
+            &[(node(1, 0.0), Some(&d)), (node(2, 1.0), Some(&d))],
+            std::slice::from_ref(&link),
+            &[],
+        )
+        .unwrap();
+        db.save_graph(&[(node(1, 0.5), None)], &[], &[2]).unwrap();
+        let nodes = db.nodes().unwrap();
+        assert_eq!(nodes.len(), 1);
+        assert_eq!(nodes[0].pose.translation.x, 0.5);
+        assert_eq!(db.node_data(1).unwrap(), Some(d));
+        assert!(db.links().unwrap().is_empty());
     }
 }

@@ -188,6 +188,11 @@ pub struct SlamStats {
     pub local_adjustments: u64,
     /// Observations the local adjustments dropped as outliers.
     pub local_adjustment_outliers: u64,
+    /// Map saves into `map_db` (checkpoints while mapping, and the final one).
+    pub checkpoints: u64,
+    /// Checkpoints that failed (e.g. a full disk); mapping goes on, the next one
+    /// retries ([`Slam::checkpoint_error`] says why).
+    pub checkpoint_errors: u64,
 }
 
 #[derive(Debug, Clone)]
@@ -198,6 +203,8 @@ struct Node {
     data: Option<Arc<NodeData>>,
     /// Belongs to the loaded map (localization mode): fixed, never saved again.
     from_map: bool,
+    /// Its row and data are in the map database (later saves write only its pose).
+    stored: bool,
 }
 
 /// The reference frame of dense alignment: the last tracked frame's grey and depth as
@@ -254,6 +261,12 @@ pub struct Slam {
     last_kf_t_ns: Option<i64>,
     /// Keyframes whose features the in-memory long-term memory forgot.
     forgotten: HashSet<u64>,
+    /// Stored nodes merged away since the last save (deleted by the next one).
+    unsaved_removals: Vec<u64>,
+    /// Image time of the last checkpoint (see [`SlamConfig::checkpoint_s`]).
+    last_checkpoint_ns: Option<i64>,
+    /// Why the latest checkpoint failed.
+    checkpoint_error: Option<String>,
     /// The filter gates the visual poses in a row ([`Slam::set_filter_refusing`]).
     filter_refusing: bool,
     /// Image time of the last re-set of map→odom for the filter's refusals, ns.
@@ -383,6 +396,9 @@ impl Slam {
             last_kf: None,
             last_kf_t_ns: None,
             forgotten: HashSet::new(),
+            unsaved_removals: Vec::new(),
+            last_checkpoint_ns: None,
+            checkpoint_error: None,
             filter_refusing: false,
             last_refusal_resync_ns: None,
             kf_ref_inliers: 0,
@@ -459,6 +475,7 @@ impl Slam {
                     weight: n.weight,
                     data,
                     from_map: true,
+                    stored: true,
                 },
             );
             self.next_id = self.next_id.max(n.id + 1);
@@ -1330,6 +1347,7 @@ impl Slam {
                 weight: 0,
                 data: Some(Arc::new(data)),
                 from_map: false,
+                stored: false,
             },
         );
         self.last_kf = Some(id);
@@ -1413,10 +1431,13 @@ impl Slam {
         self.graph.edges = kept;
         self.graph.poses.remove(&k);
         self.graph.fixed.remove(&k);
-        if let Some(n) = self.nodes.remove(&k)
-            && let Some(nj) = self.nodes.get_mut(&j)
-        {
-            nj.weight = nj.weight.saturating_add(n.weight).saturating_add(1);
+        if let Some(n) = self.nodes.remove(&k) {
+            if n.stored {
+                self.unsaved_removals.push(k);
+            }
+            if let Some(nj) = self.nodes.get_mut(&j) {
+                nj.weight = nj.weight.saturating_add(n.weight).saturating_add(1);
+            }
         }
         self.index.remove(k);
         self.scores.remove(&k);
@@ -1479,6 +1500,7 @@ impl Slam {
         if let Some(id) = r.keyframe {
             self.set_cloud(id, view);
         }
+        self.maybe_checkpoint(view.t_ns);
         Ok(r)
     }
 
@@ -1919,26 +1941,34 @@ impl Slam {
         let Some(d) = n.data.clone() else {
             return Ok(());
         };
+        let (stored, t_ns, weight) = (n.stored, n.t_ns, n.weight);
         let pose = self
             .graph
             .poses
             .get(&id)
             .copied()
             .unwrap_or_else(Isometry3::identity);
-        if !n.from_map || !self.db.has_data(id)? {
-            self.db.put_node(
-                &StoredNode {
-                    id,
-                    t_ns: n.t_ns,
-                    weight: n.weight,
-                    pose,
-                },
-                Some(&d),
-            )?;
+        if !stored {
+            if self.cfg.mode == SlamMode::Mapping && self.cfg.map_db.is_some() {
+                // Its data leaves RAM: save the whole map file now (one transaction), so
+                // it never holds a node without the links that place it.
+                self.save()?;
+            } else if self.cfg.mode == SlamMode::Mapping || !self.db.has_data(id)? {
+                self.db.put_node(
+                    &StoredNode {
+                        id,
+                        t_ns,
+                        weight,
+                        pose,
+                    },
+                    Some(&d),
+                )?;
+            }
         }
         self.index.remove(id);
         if let Some(n) = self.nodes.get_mut(&id) {
             n.data = None;
+            n.stored = true;
         }
         self.stats.transfers_to_ltm += 1;
         Ok(())
@@ -2038,33 +2068,68 @@ impl Slam {
         Ok(())
     }
 
-    /// Writes every node (poses, weights, data of the ones in WM) and link to the map
-    /// database. Localization mode saves nothing (the map is not changed).
+    /// Saves the map into the database in one transaction: every node's pose and
+    /// weight, the data of the nodes not stored yet (each node's data is written once),
+    /// the links, and the removal of merged nodes. A kill during the save leaves the
+    /// previous save. Localization mode saves nothing (the map is not changed).
     pub fn save(&mut self) -> Result<(), SlamError> {
         if self.cfg.mode == SlamMode::Localization {
             return Ok(());
         }
-        let ids: Vec<u64> = self.nodes.keys().copied().collect();
-        for id in &ids {
-            let n = &self.nodes[id];
-            let pose = self
-                .graph
-                .poses
-                .get(id)
-                .copied()
-                .unwrap_or_else(Isometry3::identity);
-            let stored = StoredNode {
-                id: *id,
-                t_ns: n.t_ns,
-                weight: n.weight,
-                pose,
-            };
-            let data = n.data.as_deref();
-            self.db.put_node(&stored, data)?;
+        let nodes: Vec<(StoredNode, Option<&NodeData>)> = self
+            .nodes
+            .iter()
+            .map(|(id, n)| {
+                let pose = self
+                    .graph
+                    .poses
+                    .get(id)
+                    .copied()
+                    .unwrap_or_else(Isometry3::identity);
+                let stored = StoredNode {
+                    id: *id,
+                    t_ns: n.t_ns,
+                    weight: n.weight,
+                    pose,
+                };
+                (stored, n.data.as_deref().filter(|_| !n.stored))
+            })
+            .collect();
+        self.db
+            .save_graph(&nodes, &self.graph.edges, &self.unsaved_removals)?;
+        for n in self.nodes.values_mut() {
+            n.stored |= n.data.is_some();
         }
-        let edges = self.graph.edges.clone();
-        self.db.put_links(&edges)?;
+        self.unsaved_removals.clear();
+        self.stats.checkpoints += 1;
         Ok(())
+    }
+
+    /// While mapping into a map file: saves the map when `checkpoint_s` of frames have
+    /// passed since the last save. A failed save (a full disk) does not stop the
+    /// mapping: it is counted, kept for [`Slam::checkpoint_error`], and retried at the
+    /// next checkpoint.
+    fn maybe_checkpoint(&mut self, t_ns: i64) {
+        if self.cfg.mode != SlamMode::Mapping || self.cfg.map_db.is_none() {
+            return;
+        }
+        let last = *self.last_checkpoint_ns.get_or_insert(t_ns);
+        if (t_ns.saturating_sub(last) as f64) < self.cfg.checkpoint_s * 1e9 {
+            return;
+        }
+        self.last_checkpoint_ns = Some(t_ns);
+        match self.save() {
+            Ok(()) => self.checkpoint_error = None,
+            Err(e) => {
+                self.stats.checkpoint_errors += 1;
+                self.checkpoint_error = Some(e.to_string());
+            }
+        }
+    }
+
+    /// Why the latest checkpoint failed (`None` once one succeeds again).
+    pub fn checkpoint_error(&self) -> Option<&str> {
+        self.checkpoint_error.as_deref()
     }
 
     /// Optimized keyframe trajectory, `T_map_base` by image time.
@@ -2152,6 +2217,7 @@ mod tests {
                 weight: 1,
                 data: Some(Arc::new(data(50))),
                 from_map: false,
+                stored: false,
             },
         );
         s.next_id = s.next_id.max(id + 1);
@@ -2290,5 +2356,87 @@ mod tests {
         assert!(s.forgotten.is_empty());
         drop(s);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn mapping_into_a_file_checkpoints_every_checkpoint_s_in_one_save_and_deletes_merged_nodes() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("map.db");
+        let cfg = SlamConfig {
+            map_db: Some(path.clone()),
+            checkpoint_s: 10.0,
+            ..SlamConfig::default()
+        };
+        let mut s = slam(cfg);
+        let stored = |p: &std::path::Path| MapDb::open_read_only(p).unwrap().nodes().unwrap();
+        for (id, x) in [(1, 0.0), (2, 0.25), (3, 0.5)] {
+            node(&mut s, id, at(x, 0.0));
+        }
+        edge(&mut s, 1, 2, EdgeKind::Neighbor);
+        edge(&mut s, 2, 3, EdgeKind::Neighbor);
+        s.graph.fixed.insert(1);
+        // Image time 100 s starts the clock; 9.9 s later nothing is written yet.
+        s.maybe_checkpoint(100_000_000_000);
+        s.maybe_checkpoint(109_900_000_000);
+        assert!(stored(&path).is_empty());
+        assert_eq!(s.stats().checkpoints, 0);
+        // At 10 s: the whole map, nodes with their data and links, in one save.
+        s.maybe_checkpoint(110_000_000_000);
+        assert_eq!(s.stats().checkpoints, 1);
+        let db = MapDb::open_read_only(&path).unwrap();
+        assert_eq!(db.nodes().unwrap().len(), 3);
+        assert_eq!(db.links().unwrap().len(), 2);
+        assert!(db.node_data(2).unwrap().is_some());
+        drop(db);
+        assert!(s.nodes.values().all(|n| n.stored));
+        // A node merged away after it was stored is deleted by the next save; moved
+        // poses are written; the data of stored nodes is not written again.
+        node(&mut s, 4, at(0.26, 0.0));
+        edge(&mut s, 3, 4, EdgeKind::Neighbor);
+        s.merge_into(4, 2);
+        s.graph.poses.insert(3, at(0.55, 0.0));
+        s.maybe_checkpoint(115_000_000_000);
+        assert_eq!(stored(&path).len(), 3, "node 4 not stored yet");
+        s.maybe_checkpoint(120_000_000_000);
+        assert_eq!(s.stats().checkpoints, 2);
+        let nodes = stored(&path);
+        assert_eq!(nodes.iter().map(|n| n.id).collect::<Vec<_>>(), [1, 2, 3]);
+        assert!((nodes[2].pose.translation.x - 0.55).abs() < 1e-12);
+        // Merged before its first save: never written, nothing to delete.
+        assert!(s.unsaved_removals.is_empty());
+        node(&mut s, 5, at(0.51, 0.0));
+        edge(&mut s, 3, 5, EdgeKind::Neighbor);
+        s.maybe_checkpoint(130_000_000_000);
+        s.merge_into(5, 3);
+        assert_eq!(s.unsaved_removals, [5]);
+        s.save().unwrap();
+        assert_eq!(stored(&path).len(), 3);
+        let links = MapDb::open_read_only(&path).unwrap().links().unwrap();
+        assert!(links.iter().all(|l| l.from != 5 && l.to != 5), "{links:?}");
+    }
+
+    #[test]
+    fn a_failed_checkpoint_is_counted_and_retried_and_mapping_goes_on() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("map.db");
+        let cfg = SlamConfig {
+            map_db: Some(path.clone()),
+            checkpoint_s: 1.0,
+            ..SlamConfig::default()
+        };
+        let mut s = slam(cfg);
+        node(&mut s, 1, at(0.0, 0.0));
+        s.maybe_checkpoint(0);
+        // Another connection holds the write lock: the save fails (busy), is counted,
+        // and the next checkpoint succeeds once the lock is gone.
+        let other = rusqlite::Connection::open(&path).unwrap();
+        other.execute_batch("BEGIN IMMEDIATE;").unwrap();
+        s.maybe_checkpoint(1_000_000_000);
+        assert_eq!(s.stats().checkpoint_errors, 1);
+        assert!(s.checkpoint_error().is_some_and(|e| e.contains("map.db")));
+        other.execute_batch("COMMIT;").unwrap();
+        s.maybe_checkpoint(2_000_000_000);
+        assert_eq!((s.stats().checkpoints, s.stats().checkpoint_errors), (1, 1));
+        assert_eq!(s.checkpoint_error(), None);
     }
 }
