@@ -141,12 +141,13 @@ pub fn odom_at(buf: &VecDeque<(i64, OdomGuess)>, t_ns: i64) -> Option<OdomGuess>
             pose: viwo_slam::geometry::interpolate(
                 &a.pose,
                 &b.pose,
-                (t_ns - ta) as f64 / (tb - ta) as f64,
+                (i128::from(t_ns) - i128::from(*ta)) as f64
+                    / (i128::from(*tb) - i128::from(*ta)) as f64,
             ),
             prior: a.prior && b.prior,
         }),
-        (_, Some((tb, b))) if tb - t_ns <= ODOM_MAX_GAP_NS => Some(*b),
-        (Some((ta, a)), None) if t_ns - ta <= ODOM_MAX_GAP_NS => Some(*a),
+        (_, Some((tb, b))) if tb.saturating_sub(t_ns) <= ODOM_MAX_GAP_NS => Some(*b),
+        (Some((ta, a)), None) if t_ns.saturating_sub(*ta) <= ODOM_MAX_GAP_NS => Some(*a),
         _ => None,
     }
 }
@@ -162,7 +163,8 @@ pub struct SlamThreadCounts {
     pub without_odom: u64,
     /// Visual poses published.
     pub published: u64,
-    /// Frames refused: their size is not the `camera_info`'s the SLAM started with.
+    /// Frames refused: their size is not the `camera_info`'s the SLAM started with, or
+    /// their stamp is beyond any clock (≥ 2⁶³ ns).
     pub wrong_size: u64,
 }
 
@@ -350,7 +352,16 @@ impl SlamThread {
             self.counts.wrong_size += 1;
             return Ok(());
         }
-        let t = frame.t_host_ns as i64;
+        let Ok(t) = i64::try_from(frame.t_host_ns) else {
+            if self.counts.wrong_size == 0 {
+                tracing::error!(
+                    t_host_ns = frame.t_host_ns,
+                    "frame refused: its stamp is beyond any clock"
+                );
+            }
+            self.counts.wrong_size += 1;
+            return Ok(());
+        };
         let odom = odom_at(&self.odom_buf, t);
         if odom.is_none() {
             self.counts.without_odom += 1;
@@ -567,6 +578,13 @@ mod tests {
         assert!(odom_at(&buf, 20_000_000 + ODOM_MAX_GAP_NS + 1).is_none());
         assert!(odom_at(&buf, -ODOM_MAX_GAP_NS - 1).is_none());
         assert!(odom_at(&VecDeque::new(), 0).is_none());
+        // Stamps at the ends of the range (fuzz/regressions/slam_frames): no overflow.
+        assert!(odom_at(&buf, i64::MIN).is_none());
+        assert!(odom_at(&buf, i64::MAX).is_none());
+        let far: VecDeque<(i64, OdomGuess)> =
+            [(i64::MIN, guess(0.0, true)), (i64::MAX, guess(1.0, true))].into();
+        let p = odom_at(&far, 0).unwrap();
+        assert!((p.pose.translation.x - 0.5).abs() < 1e-9);
     }
 
     #[test]

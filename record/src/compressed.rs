@@ -382,6 +382,9 @@ fn png_part(data: &[u8]) -> &[u8] {
     }
 }
 
+/// The largest decoded image accepted, bytes (a 4096 × 4096 16-bit depth image).
+const MAX_DECODED_BYTES: usize = 32 << 20;
+
 /// (width, height, raw bytes) of a PNG, no transformations (16-bit stays big-endian).
 fn decode_png(data: &[u8]) -> Result<(u32, u32, Vec<u8>), CodecError> {
     let png_err = |e: png::DecodingError| CodecError::Png(e.to_string());
@@ -390,7 +393,18 @@ fn decode_png(data: &[u8]) -> Result<(u32, u32, Vec<u8>), CodecError> {
     // a hostile header must not make us allocate gigabytes
     dec.set_limits(png::Limits { bytes: 64 << 20 });
     let mut reader = dec.read_info().map_err(png_err)?;
-    let mut buf = vec![0; reader.output_buffer_size()];
+    // The limit covers the decoder's own buffers, not the image it is asked to fill:
+    // its size comes from the header (fuzz/regressions/log_reader: 270 GB for a
+    // 100-byte image) and is checked before it is allocated.
+    let size = reader.output_buffer_size();
+    if size > MAX_DECODED_BYTES {
+        let i = reader.info();
+        return Err(CodecError::Png(format!(
+            "a {}×{} image of {size} bytes (at most {MAX_DECODED_BYTES})",
+            i.width, i.height
+        )));
+    }
+    let mut buf = vec![0; size];
     let info = reader.next_frame(&mut buf).map_err(png_err)?;
     buf.truncate(info.buffer_size());
     Ok((info.width, info.height, buf))

@@ -6,9 +6,11 @@
 //! - [`compressed`]: camera images as `CompressedImage` (JPEG colour, PNG depth).
 //! - [`log`]: the writer: chunks, compression, rotation, size cap, free-space watch.
 //! - [`reader`]: summaries, message iteration, recovery of files cut short.
+//! - [`check`]: the structural check every file gets before the `mcap` crate reads it.
 //! - [`recorder`]: the recorder component that subscribes every topic.
 
 pub mod cdr;
+pub mod check;
 pub mod compressed;
 pub mod log;
 pub mod reader;

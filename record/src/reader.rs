@@ -33,9 +33,16 @@ pub enum ReadError {
 /// time order.
 pub struct LogFile {
     path: PathBuf,
+    /// The readable bytes ([`crate::check`]: up to the first damaged record).
     data: Vec<u8>,
-    /// The camera twin: path and contents.
+    /// The camera twin: path and readable contents.
     camera: Option<(PathBuf, Vec<u8>)>,
+    /// Bytes of the file(s) on disk.
+    size: u64,
+    /// The first damaged record found by [`crate::check`] (file, byte, what).
+    damage: Option<(PathBuf, usize, String)>,
+    /// Some bytes at the end are not read: a damaged record, or one cut short.
+    cut: bool,
 }
 
 impl std::fmt::Debug for LogFile {
@@ -109,12 +116,38 @@ fn read_all(path: &Path) -> Result<Vec<u8>, ReadError> {
     })
 }
 
+/// A file read and checked: its readable bytes, its size, its first damage.
+struct Checked {
+    data: Vec<u8>,
+    size: u64,
+    damage: Option<(usize, String)>,
+}
+
+/// Reads `path` and keeps the part before its first damaged record (see
+/// [`crate::check`]).
+fn read_checked(path: &Path) -> Result<Checked, ReadError> {
+    let mut data = read_all(path)?;
+    let size = data.len() as u64;
+    let c = crate::check::check(&data);
+    data.truncate(c.readable);
+    Ok(Checked {
+        data,
+        size,
+        damage: c.damage,
+    })
+}
+
 impl LogFile {
     /// Reads `path` and, when it is a core file with a camera twin next to it, the twin.
     pub fn open(path: &Path) -> Result<Self, ReadError> {
         let mut log = LogFile::open_alone(path)?;
         if let Some(twin) = crate::log::camera_twin(path).filter(|p| p.exists()) {
-            let data = read_all(&twin)?;
+            let Checked { data, size, damage } = read_checked(&twin)?;
+            log.size += size;
+            log.cut |= (data.len() as u64) < size;
+            if log.damage.is_none() {
+                log.damage = damage.map(|(at, why)| (twin.clone(), at, why));
+            }
             log.camera = Some((twin, data));
         }
         Ok(log)
@@ -122,11 +155,24 @@ impl LogFile {
 
     /// Reads `path` only (not its camera twin).
     pub fn open_alone(path: &Path) -> Result<Self, ReadError> {
+        let Checked { data, size, damage } = read_checked(path)?;
         Ok(LogFile {
             path: path.to_path_buf(),
-            data: read_all(path)?,
+            cut: (data.len() as u64) < size,
+            data,
             camera: None,
+            size,
+            damage: damage.map(|(at, why)| (path.to_path_buf(), at, why)),
         })
+    }
+
+    /// The first damaged record (file, byte offset, what is wrong): the file is read up
+    /// to it, as a file cut short there. `None` for a whole file or one that only ends
+    /// early.
+    pub fn damage(&self) -> Option<(&Path, usize, &str)> {
+        self.damage
+            .as_ref()
+            .map(|(p, at, why)| (p.as_path(), *at, why.as_str()))
     }
 
     /// The path.
@@ -182,7 +228,7 @@ impl LogFile {
         }
         Ok(Messages {
             streams,
-            clean_end: true,
+            clean_end: !self.cut,
         })
     }
 
@@ -206,7 +252,7 @@ impl LogFile {
     pub fn info(&self) -> Result<LogInfo, ReadError> {
         let mut info = LogInfo {
             complete: self.is_complete(),
-            size: self.parts().map(|(_, d)| d.len() as u64).sum(),
+            size: self.size,
             ..Default::default()
         };
         self.for_each(|m| {
