@@ -117,6 +117,8 @@ pub struct Hi226Driver<C: Connector, O: Outputs<ImuSample>> {
     last_decode_error: Option<DecodeError>,
     /// Samples of the current read (reused allocation).
     batch: Vec<ImuSample>,
+    /// Host stamp of the last sample published (stamps strictly increase).
+    last_published_ns: u64,
 }
 
 impl<C: Connector, O: Outputs<ImuSample>> std::fmt::Debug for Hi226Driver<C, O> {
@@ -156,6 +158,7 @@ impl<C: Connector, O: Outputs<ImuSample>> Hi226Driver<C, O> {
             buf: vec![0u8; 4096],
             last_decode_error: None,
             batch: Vec::with_capacity(64),
+            last_published_ns: 0,
         })
     }
 
@@ -260,6 +263,15 @@ impl<C: Connector, O: Outputs<ImuSample>> Hi226Driver<C, O> {
             |s| (s.device_time_raw != 0 || s.t_device_ns != 0).then_some(s.t_device_ns),
             |s| &mut s.t_host_ns,
         );
+        // Refining lowers stamps to the newest line, which may have moved below the
+        // stamps already published from the previous batch: samples leave in the order
+        // they were taken, so no stamp may repeat or go back across batches either.
+        for s in &mut self.batch {
+            if s.t_host_ns <= self.last_published_ns {
+                s.t_host_ns = self.last_published_ns + 1;
+            }
+            self.last_published_ns = s.t_host_ns;
+        }
         for s in &self.batch {
             self.out.sample(s);
             self.health.sample(t_rx_ns);

@@ -606,10 +606,14 @@ fn a_recording_replays_through_the_filter_and_the_slam_and_onto_the_bus() {
         .spawn()
         .unwrap();
     let (mut n, mut last, mut ordered) = (0u64, 0u64, true);
+    let mut disorder: Vec<(u64, u64, u64)> = Vec::new();
     let (mut n_frames, mut last_frame, mut frames_ok) = (0u64, 0u64, true);
     let mut infos: Vec<CameraInfo> = Vec::new();
     let mut drain = || {
         while let Some(s) = sub.recv().unwrap() {
+            if s.t_host_ns <= last && disorder.len() < 5 {
+                disorder.push((n, last, s.t_host_ns));
+            }
             ordered &= s.t_host_ns > last;
             last = s.t_host_ns;
             n += 1;
@@ -639,7 +643,10 @@ fn a_recording_replays_through_the_filter_and_the_slam_and_onto_the_bus() {
         infos.len()
     );
     assert_eq!(n, imu, "{err}");
-    assert!(ordered, "stamps in recorded order");
+    assert!(
+        ordered,
+        "stamps in recorded order; first (index, previous, this): {disorder:?}"
+    );
     // the camera topic keeps 2 frames per subscriber: a slow reader may miss some
     assert!(
         n_frames as f64 >= 0.8 * frames,
