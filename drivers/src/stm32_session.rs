@@ -286,6 +286,20 @@ pub struct CommandLimits {
     pub lease_ms: u16,
 }
 
+impl CommandLimits {
+    /// The wheel speed a forwarded command is clamped to, rad/s: `max_wheel_rad_s`
+    /// within what the MCU's i16 mrad/s field holds. A limit that is not a number stops
+    /// the wheels (the configuration refuses one; this is the last line).
+    pub fn wheel_speed_cap_rad_s(&self) -> f64 {
+        if self.max_wheel_rad_s.is_finite() {
+            self.max_wheel_rad_s
+                .clamp(0.0, f64::from(i16::MAX) / 1000.0)
+        } else {
+            0.0
+        }
+    }
+}
+
 impl Default for CommandLimits {
     fn default() -> Self {
         CommandLimits {
@@ -327,15 +341,7 @@ pub fn command_for_mcu(
             ttl_ms: msg.ttl_ms,
         });
     }
-    // A limit that is not a number stops the wheels (the configuration refuses one;
-    // this is the last line).
-    let max = if limits.max_wheel_rad_s.is_finite() {
-        limits
-            .max_wheel_rad_s
-            .clamp(0.0, f64::from(i16::MAX) / 1000.0)
-    } else {
-        0.0
-    };
+    let max = limits.wheel_speed_cap_rad_s();
     let mrad = |w: f32| (f64::from(w).clamp(-max, max) * 1000.0).round() as i16;
     let ttl = (u64::from(msg.ttl_ms) - age_ms).min(u64::from(limits.max_ttl_ms.max(1)));
     Ok(WheelCommand {

@@ -104,7 +104,10 @@ fn imu_samples_match_the_simulated_truth() {
         );
         assert_eq!(w[1].dropped_before, 0);
         // taken in order, stamped in order: the filter drops a stamp that goes back
-        assert!(w[1].t_host_ns > w[0].t_host_ns, "stamps out of order: {w:?}");
+        assert!(
+            w[1].t_host_ns > w[0].t_host_ns,
+            "stamps out of order: {w:?}"
+        );
     }
     // every sample equals what the device measured (device units converted to SI)
     let truth = r.truth.lock().unwrap();

@@ -166,13 +166,7 @@ fn command(input: &mut Input<'_>, st: &State, raw: bool, step: u8) -> WheelComma
 
 /// Checks what the command path promises of a command it forwards.
 fn check_forwarded(cmd: &firmware_protocol::stm32::WheelCommand, limits: &CommandLimits) {
-    let max = if limits.max_wheel_rad_s.is_finite() {
-        limits
-            .max_wheel_rad_s
-            .clamp(0.0, f64::from(i16::MAX) / 1000.0)
-    } else {
-        0.0
-    };
+    let max = limits.wheel_speed_cap_rad_s();
     for v in [cmd.left_mrad_s, cmd.right_mrad_s] {
         assert!(
             f64::from(v).abs() <= max * 1000.0 + 0.5,
