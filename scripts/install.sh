@@ -4,6 +4,8 @@
 #   config              → /etc/viwo/viwod.toml (kept if it exists; checked with viwo check-config)
 #   unit, udev rules    → /etc/systemd/system/viwod.service, /etc/udev/rules.d/99-viwo.rules
 #   user                → viwo (system user, groups dialout video plugdev)
+#   sudoers rule        → /etc/sudoers.d/viwo: members of group viwo run the viwo tools as
+#                         user viwo (the service's bus is that user's; cli/src/access.rs)
 # Usage: sudo scripts/install.sh [--no-build] [--no-start]
 # DESTDIR=DIR installs into a staging root (packaging, tests) and skips user and systemctl;
 # BIN_DIR=DIR takes the binaries from DIR instead of target/release (with --no-build).
@@ -37,6 +39,23 @@ fi
 sed "s|/usr/local/bin/viwod|$PREFIX/bin/viwod|" systemd/viwod.service > "$DESTDIR/etc/systemd/system/viwod.service"
 chmod 0644 "$DESTDIR/etc/systemd/system/viwod.service"
 install -m 0644 systemd/99-viwo.rules "$DESTDIR/etc/udev/rules.d/99-viwo.rules"
+# iceoryx2 0.10 shares a bus between processes of one uid only: members of group viwo
+# reach the service's bus by running the tools as user viwo (the viwo binary does that by
+# itself through `sudo -n`), exactly this binary and nothing else.
+[ -d "$DESTDIR/etc/sudoers.d" ] || install -d -m 0755 "$DESTDIR/etc/sudoers.d"
+sudoers=$DESTDIR/etc/sudoers.d/viwo
+{
+    echo "# scripts/install.sh: members of group viwo run the viwo tools as user viwo, the"
+    echo "# owner of viwod's bus in /run/viwo/iceoryx2 (systemd/README.md)."
+    echo "%viwo ALL=(viwo) NOPASSWD: $PREFIX/bin/viwo"
+} > "$sudoers.tmp"
+chmod 0440 "$sudoers.tmp"
+if command -v visudo >/dev/null && ! visudo -cqf "$sudoers.tmp"; then
+    rm -f "$sudoers.tmp"
+    echo "install: visudo rejects the sudoers rule for group viwo" >&2
+    exit 1
+fi
+mv "$sudoers.tmp" "$sudoers"
 [ -n "$DESTDIR" ] && { echo "install: staged into $DESTDIR"; exit 0; }
 
 if ! id viwo >/dev/null 2>&1; then
@@ -47,6 +66,7 @@ for g in dialout video plugdev; do
     getent group "$g" >/dev/null || groupadd --system "$g"
     usermod -aG "$g" viwo
 done
+command -v sudo >/dev/null || echo "install: sudo is not installed: only root and user viwo can use the viwo tools on the service's bus (apt install sudo)"
 udevadm control --reload-rules && udevadm trigger || echo "install: udev not running; rules apply at next boot"
 systemctl daemon-reload
 if [ "$start" = 1 ]; then

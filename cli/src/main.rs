@@ -1,5 +1,6 @@
 //! `viwo`: the command-line companion of viwod.
 
+mod access;
 mod bus_tools;
 mod decode;
 mod fusion_cmd;
@@ -311,8 +312,30 @@ fn stop_flag() -> Result<Arc<AtomicBool>> {
     Ok(stop)
 }
 
+/// Whether the command talks to the bus (and so needs [`access::ensure_bus_access`]).
+fn uses_bus(cmd: &Cmd) -> bool {
+    match cmd {
+        Cmd::Topics
+        | Cmd::Echo { .. }
+        | Cmd::Hz { .. }
+        | Cmd::Status { .. }
+        | Cmd::Command { .. }
+        | Cmd::Tf { .. }
+        | Cmd::Snapshot { .. }
+        | Cmd::Soak(_)
+        | Cmd::Sim {
+            cmd: SimCmd::Fault { .. },
+        } => true,
+        Cmd::Replay { pipeline, .. } => !pipeline,
+        _ => false,
+    }
+}
+
 fn run(cli: Cli) -> Result<ExitCode> {
     let ns = cli.namespace.unwrap_or_else(viwo_bus::namespace_from_env);
+    if uses_bus(&cli.cmd) {
+        access::ensure_bus_access(&ns)?;
+    }
     match cli.cmd {
         Cmd::Topics => bus_tools::topics(&ns)?,
         Cmd::Soak(args) => {

@@ -412,3 +412,26 @@ fn eval_slam_and_map_info_name_the_missing_or_malformed_input() {
     assert!(err.contains(other.to_str().unwrap()), "{err}");
     assert_eq!(std::fs::read(&other).unwrap(), b"not sqlite");
 }
+
+/// Issue 17, item 1: a log whose camera_info says 2³¹×2³¹ made `viwo replay --pipeline`
+/// size the SLAM's buffers by it and abort ("memory allocation of … bytes failed",
+/// exit 134). Now it is refused by name with exit 1; the same log with a usable
+/// camera_info gets past the camera check.
+#[test]
+fn replay_pipeline_refuses_a_bogus_camera_info_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let bogus = viwo_fuzz::seeds::log_with_camera_info(&dir.path().join("bogus"), 1 << 31, 1 << 31)
+        .unwrap();
+    let (code, out, err) = viwo(&["replay", "--pipeline", bogus.to_str().unwrap()]);
+    assert_eq!(code, 1, "exit status {code}\n{out}{err}");
+    assert!(!err.contains("memory allocation"), "{err}");
+    assert!(
+        err.contains("2147483648") && err.contains("camera_info"),
+        "the refusal names the camera_info and its size: {err}"
+    );
+    // control: the same log with a camera_info the SLAM can use gets past that check
+    // (its tiny images then do not match it: another refusal, later)
+    let good = viwo_fuzz::seeds::log_with_camera_info(&dir.path().join("good"), 640, 480).unwrap();
+    let (code, out, err) = viwo(&["replay", "--pipeline", good.to_str().unwrap()]);
+    assert!(!err.contains("camera_info:"), "exit {code}\n{out}{err}");
+}

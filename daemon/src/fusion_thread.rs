@@ -229,6 +229,14 @@ impl FusionThread {
     }
 }
 
+/// At most this many samples of each input per pass. A filter slower than its input
+/// (an overloaded machine, a burst after a stall) then still comes back to the runner
+/// between batches: its liveness shows a thread that works, so the watchdog is not
+/// withheld as for a hung one, and a stop request is seen. What it cannot keep up with
+/// overflows the subscriber buffers and is counted as lost there. 64 IMU samples are
+/// 0.32 s at 200 Hz.
+const MAX_PER_PASS: usize = 64;
+
 impl Component for FusionThread {
     type Error = FusionThreadError;
 
@@ -245,20 +253,23 @@ impl Component for FusionThread {
         let mut worked = false;
         // Wheels and visual poses first: they are usually older than the IMU samples
         // that arrive with them, and the filter applies late ones at their own time.
-        while let Some(w) = self.wheel.recv()? {
+        for _ in 0..MAX_PER_PASS {
+            let Some(w) = self.wheel.recv()? else { break };
             worked = true;
             self.last_wheel_ns = self.clock.now_ns();
             if let Err(e) = self.filter.push_wheel(&wheel_input(&w)) {
                 self.input_error("wheel", &e);
             }
         }
-        while let Some(v) = self.visual.recv()? {
+        for _ in 0..MAX_PER_PASS {
+            let Some(v) = self.visual.recv()? else { break };
             worked = true;
             if let Err(e) = self.filter.push_visual(&visual_input(&v)) {
                 self.input_error("visual", &e);
             }
         }
-        while let Some(s) = self.imu.recv()? {
+        for _ in 0..MAX_PER_PASS {
+            let Some(s) = self.imu.recv()? else { break };
             worked = true;
             self.last_imu_ns = self.clock.now_ns();
             match self.filter.push_imu(&imu_input(&s)) {

@@ -89,7 +89,6 @@ pub fn run(
     let (threads, can_sim) = spawn_components(cfg, mode, opts, sim.as_ref(), &spawner)?;
     let tf_static = publish_static_transforms(cfg, &bus)?;
     let notifier = Notifier::from_env();
-    notifier.ready();
     let settings = Settings {
         status_interval_s: cfg.status.interval_s,
         watchdog: notifier.watchdog(),
@@ -100,6 +99,10 @@ pub fn run(
         .map(|r| (r.name, r.liveness.clone()))
         .collect();
     let mut sup = Supervisor::new(settings, liveness, t_start);
+    // READY once every thread runs its loop (devices opened or retrying), so that the
+    // watchdog, which systemd arms at READY, starts on a daemon that has started.
+    wait_until_started(&sup, &*clock, &stop);
+    notifier.ready();
     let end = opts.duration.map(|d| t_start + d.as_nanos() as u64);
     while !stop.load(Ordering::Relaxed) && end.is_none_or(|e| clock.now_ns() < e) {
         let _ = health_sub.wait(Duration::from_millis(100));
@@ -130,6 +133,31 @@ pub fn run(
         health: sup.health().copied().collect(),
         secs: clock.secs_since(t_start),
     })
+}
+
+/// Waits until every thread has entered its loop or ended, at most
+/// [`STARTUP_GRACE_NS`](crate::supervisor::STARTUP_GRACE_NS), or a stop.
+fn wait_until_started(sup: &Supervisor, clock: &dyn Clock, stop: &AtomicBool) {
+    let t0 = clock.now_ns();
+    let limit = t0 + crate::supervisor::STARTUP_GRACE_NS;
+    loop {
+        let starting = sup.starting();
+        let now = clock.now_ns();
+        if starting.is_empty() {
+            if now - t0 > 1_000_000_000 {
+                tracing::info!(waited_s = (now - t0) as f64 / 1e9, "every thread started");
+            }
+            return;
+        }
+        if now >= limit || stop.load(Ordering::Relaxed) {
+            tracing::warn!(
+                threads = ?starting,
+                "threads still starting; reporting ready anyway (the watchdog stops if they never run)"
+            );
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
 
 /// Every health report waiting on the topic into the supervisor.

@@ -71,6 +71,7 @@ pub struct DebugHang {
 #[derive(Debug)]
 pub struct Liveness {
     beat_ns: AtomicU64,
+    running: AtomicBool,
     ended: AtomicBool,
 }
 
@@ -79,8 +80,19 @@ impl Liveness {
     pub fn new(now_ns: u64) -> Self {
         Liveness {
             beat_ns: AtomicU64::new(now_ns),
+            running: AtomicBool::new(false),
             ended: AtomicBool::new(false),
         }
+    }
+
+    /// The thread has started (its component's `start` returned) and entered its loop.
+    pub fn set_running(&self) {
+        self.running.store(true, Ordering::Release);
+    }
+
+    /// Whether the thread has entered its loop (it may have ended since).
+    pub fn is_running(&self) -> bool {
+        self.running.load(Ordering::Acquire)
     }
 
     /// The thread made progress through its loop at host time `now_ns`.
@@ -209,6 +221,8 @@ pub fn drive<C: Component>(
         tracing::warn!(error = %e, "not available at start; retrying");
     }
     let t0 = clock.now_ns();
+    liveness.beat(t0);
+    liveness.set_running();
     let hang_at = hang
         .filter(|h| h.thread == name)
         .map(|h| t0 + h.after.as_nanos() as u64);

@@ -87,10 +87,11 @@ pub fn intrinsics_of(c: &CameraInfo) -> Result<Intrinsics, SlamError> {
     };
     match problem {
         None => Ok(k),
-        Some(p) => Err(SlamError::Camera(format!(
-            "camera_info of {}: {p}",
-            c.device.as_str()
-        ))),
+        // a logged camera_info (sensor_msgs) has no device name
+        Some(p) => Err(SlamError::Camera(match c.device.as_str() {
+            "" => format!("camera_info: {p}"),
+            d => format!("camera_info of {d}: {p}"),
+        })),
     }
 }
 

@@ -16,6 +16,12 @@ use crate::status::{StatusLine, format_line};
 /// A thread whose liveness has not advanced for this long is considered stuck.
 pub const STUCK_AFTER_NS: u64 = 3_000_000_000;
 
+/// A thread still starting (building its ports, opening its device: it has not entered
+/// its loop yet) is considered stuck only after this long: on a slow or loaded machine
+/// that takes seconds, and a thread that has not started is not hung. viwod reports
+/// READY once every thread has entered its loop (`run.rs`), at most after this long.
+pub const STARTUP_GRACE_NS: u64 = 60_000_000_000;
+
 /// A streaming device whose newest sample is older than this is stale.
 pub const STALE_AFTER_NS: u64 = 500_000_000;
 
@@ -180,13 +186,28 @@ impl Supervisor {
         self.degraded.iter()
     }
 
-    /// Threads that ended or whose liveness has not advanced for [`STUCK_AFTER_NS`].
+    /// Threads that ended or whose liveness has not advanced for [`STUCK_AFTER_NS`]
+    /// ([`STARTUP_GRACE_NS`] while they have not entered their loop).
     pub fn stuck(&self, now_ns: u64) -> Vec<&'static str> {
         self.threads
             .iter()
             .filter(|(_, l)| {
-                l.has_ended() || now_ns.saturating_sub(l.last_beat_ns()) >= STUCK_AFTER_NS
+                let limit = if l.is_running() {
+                    STUCK_AFTER_NS
+                } else {
+                    STARTUP_GRACE_NS
+                };
+                l.has_ended() || now_ns.saturating_sub(l.last_beat_ns()) >= limit
             })
+            .map(|(n, _)| *n)
+            .collect()
+    }
+
+    /// Threads that have neither entered their loop nor ended.
+    pub fn starting(&self) -> Vec<&'static str> {
+        self.threads
+            .iter()
+            .filter(|(_, l)| !l.is_running() && !l.has_ended())
             .map(|(n, _)| *n)
             .collect()
     }
@@ -379,6 +400,8 @@ mod tests {
         let clock = SimClock::new(0);
         let imu = Arc::new(Liveness::new(0));
         let slam = Arc::new(Liveness::new(0));
+        imu.set_running();
+        slam.set_running();
         let threads = vec![("imu", imu.clone()), ("slam", slam.clone())];
         let mut sup = Supervisor::new(settings(Some(Duration::from_secs(2))), threads, 0);
         // Both beat: a ping every second (half the period).
@@ -414,6 +437,8 @@ mod tests {
         let clock = SimClock::new(5 * S);
         let a = Arc::new(Liveness::new(5 * S));
         let b = Arc::new(Liveness::new(0));
+        a.set_running();
+        b.set_running();
         let mut sup = Supervisor::new(settings(None), vec![("imu", a), ("wheel", b)], 5 * S);
         sup.on_health(health(DeviceKind::Imu, LinkState::Streaming, 1_000));
         sup.on_health(health(DeviceKind::Wheel, LinkState::Disconnected, u64::MAX));
@@ -422,5 +447,30 @@ mod tests {
         assert_eq!((sys.devices_total, sys.devices_streaming), (2, 1));
         assert_eq!(sys.healthy, 0);
         assert_eq!(sys.sim, 1);
+    }
+
+    #[test]
+    fn a_thread_still_starting_gets_the_startup_grace_then_counts_as_stuck() {
+        let clock = SimClock::new(0);
+        let cam = Arc::new(Liveness::new(0));
+        let imu = Arc::new(Liveness::new(0));
+        imu.set_running();
+        let threads = vec![("camera", cam.clone()), ("imu", imu.clone())];
+        let sup = Supervisor::new(settings(Some(Duration::from_secs(10))), threads, 0);
+        assert_eq!(sup.starting(), vec!["camera"]);
+        // 10 s into its start (a slow device open): not stuck; a running thread that
+        // has not beaten for as long is.
+        clock.advance_ns(10 * S);
+        assert_eq!(sup.stuck(clock.now_ns()), vec!["imu"]);
+        imu.beat(clock.now_ns());
+        assert!(sup.stuck(clock.now_ns()).is_empty());
+        // Past the grace it is stuck too: a start that never returns is a hang.
+        cam.beat(0);
+        assert_eq!(sup.stuck(STARTUP_GRACE_NS), vec!["camera", "imu"]);
+        // Once in its loop the normal limit applies.
+        cam.set_running();
+        cam.beat(clock.now_ns());
+        assert!(sup.starting().is_empty());
+        assert!(sup.stuck(clock.now_ns() + STUCK_AFTER_NS - 1).is_empty());
     }
 }

@@ -86,6 +86,12 @@ impl Connector for SerialConnector {
                 format!("cannot open {}: {}", self.path, e.description),
             )
         })?;
+        // Bytes the kernel (or the adapter) buffered before this open are from before
+        // it: after a restart, seconds of old frames that would arrive in one burst and
+        // be stamped at their receive time. The stream starts now.
+        if let Err(e) = tokio_serial::SerialPort::clear(&port, tokio_serial::ClearBuffer::Input) {
+            tracing::warn!(port = %self.path, error = %e, "cannot discard the input buffered before the open");
+        }
         Ok(SerialTransport {
             port,
             rt: self.rt.clone(),

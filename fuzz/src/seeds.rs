@@ -3,7 +3,7 @@
 //! `corpus/<target>/`).
 
 use std::f32::consts::FRAC_1_SQRT_2;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use firmware_protocol::hi226::{self, ImuSol};
 use firmware_protocol::stm32::{
@@ -327,6 +327,11 @@ fn camera_info(width: u32, height: u32) -> CameraInfo {
 
 /// The messages of a short run, as the recorder encodes them: (channel, time, CDR).
 fn log_messages() -> Result<Vec<(ChannelSpec, u64, Vec<u8>)>, SeedError> {
+    log_messages_with(camera_info(W, H))
+}
+
+/// [`log_messages`] with this camera_info (the images stay W×H).
+fn log_messages_with(info: CameraInfo) -> Result<Vec<(ChannelSpec, u64, Vec<u8>)>, SeedError> {
     let t0 = 1_000_000_000u64;
     let mut m = Vec::new();
     for i in 0..6u64 {
@@ -402,7 +407,6 @@ fn log_messages() -> Result<Vec<(ChannelSpec, u64, Vec<u8>)>, SeedError> {
         t,
         cdr(|w| ros::encode_truth(&truth, w)),
     ));
-    let info = camera_info(W, H);
     m.push((
         channels::CAMERA_INFO,
         t0,
@@ -467,6 +471,29 @@ fn log_messages() -> Result<Vec<(ChannelSpec, u64, Vec<u8>)>, SeedError> {
 }
 
 fn write_log(dir: &Path, compression: Compression) -> Result<Vec<u8>, SeedError> {
+    let file = write_log_file(dir, compression, log_messages()?)?;
+    std::fs::read(&file).map_err(|e| format!("{}: {e}", file.display()))
+}
+
+/// A short log (IMU, wheels, one RGB-D frame raw and compressed) whose camera_info
+/// claims `width`×`height`, for the hostile-input tests of `viwo replay --pipeline`:
+/// the path of the MCAP file written under `dir`.
+///
+/// # Errors
+///
+/// Encoding or writing failed.
+pub fn log_with_camera_info(dir: &Path, width: u32, height: u32) -> Result<PathBuf, SeedError> {
+    let mut info = camera_info(W, H);
+    info.width = width;
+    info.height = height;
+    write_log_file(dir, Compression::Zstd, log_messages_with(info)?)
+}
+
+fn write_log_file(
+    dir: &Path,
+    compression: Compression,
+    messages: Vec<(ChannelSpec, u64, Vec<u8>)>,
+) -> Result<PathBuf, SeedError> {
     let cfg = LogConfig {
         compression,
         min_free_mib: 0.0,
@@ -476,16 +503,14 @@ fn write_log(dir: &Path, compression: Compression) -> Result<Vec<u8>, SeedError>
     };
     let sub = dir.join(format!("{compression:?}"));
     let mut log = LogWriter::new(cfg, &sub, 1_700_000_000).map_err(|e| e.to_string())?;
-    for (c, t, data) in log_messages()? {
+    for (c, t, data) in messages {
         log.write(&c, t, t, &data).map_err(|e| e.to_string())?;
     }
     log.finish().map_err(|e| e.to_string())?;
-    let file = log
-        .finished_files()
+    log.finished_files()
         .first()
         .cloned()
-        .ok_or("the log writer wrote no file")?;
-    std::fs::read(&file).map_err(|e| format!("{}: {e}", file.display()))
+        .ok_or_else(|| "the log writer wrote no file".into())
 }
 
 fn log_seeds(out: &mut Vec<Seed>) -> Result<(), SeedError> {

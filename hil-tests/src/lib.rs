@@ -18,6 +18,7 @@ use std::time::Duration;
 use viwo_core::time::{Clock, MonotonicClock};
 
 pub mod can;
+pub mod vm;
 
 /// Path of a workspace binary: in `$VIWO_BIN_DIR` when set (the HIL guest), else next
 /// to the running test executable.

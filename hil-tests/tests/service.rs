@@ -130,9 +130,18 @@ fn install_script_stages_a_complete_installation() {
         "etc/viwo/viwod.toml",
         "etc/systemd/system/viwod.service",
         "etc/udev/rules.d/99-viwo.rules",
+        "etc/sudoers.d/viwo",
     ] {
         assert!(dest.path().join(f).exists(), "{f} not installed");
     }
+    // group viwo may run exactly the installed viwo binary as user viwo, nothing else
+    let sudoers = std::fs::read_to_string(dest.path().join("etc/sudoers.d/viwo")).unwrap();
+    let rules: Vec<_> = sudoers.lines().filter(|l| !l.starts_with('#')).collect();
+    assert_eq!(
+        rules,
+        ["%viwo ALL=(viwo) NOPASSWD: /usr/local/bin/viwo"],
+        "{sudoers}"
+    );
     let rules =
         std::fs::read_to_string(dest.path().join("etc/udev/rules.d/99-viwo.rules")).unwrap();
     for link in ["viwo/imu", "viwo/stm32"] {

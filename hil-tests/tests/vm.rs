@@ -5,8 +5,7 @@
 //! published.
 //!
 //! It boots a VM (about a minute under emulation, plus a cold build and apt), so it runs
-//! only when asked: `VIWO_HIL_VM=1` runs it and reports a skip (no QEMU, no root for
-//! apt) without failing; `VIWO_HIL_VM=require` (CI) fails on a skip too.
+//! only when asked (`VIWO_HIL_VM`, see `viwo_hil_tests::vm`).
 //!
 //! ```sh
 //! VIWO_HIL_VM=require cargo test -p viwo-hil-tests --test vm -- --nocapture
@@ -15,65 +14,10 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a panic is the failure report
 
 use std::collections::{HashMap, HashSet};
-use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::path::Path;
 
 use firmware_protocol::stm32::Message;
 use serde_json::{Value, json};
-
-fn run_vm() -> Option<(HashMap<String, Value>, PathBuf)> {
-    let mode = std::env::var("VIWO_HIL_VM").unwrap_or_default();
-    if mode.is_empty() || mode == "0" {
-        println!("HIL VM stage skipped: set VIWO_HIL_VM=1 (or =require) to boot the test VM");
-        return None;
-    }
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let mut child = Command::new("bash")
-        .arg(root.join("hil-tests/vm/run.sh"))
-        .current_dir(&root)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("run hil-tests/vm/run.sh");
-    let mut results = HashMap::new();
-    let mut out_dir = None;
-    let mut skip = None;
-    for line in BufReader::new(child.stdout.take().unwrap())
-        .lines()
-        .map_while(Result::ok)
-    {
-        println!("vm| {line}");
-        if let Some(j) = line.split_once("HIL-RESULT ").map(|x| x.1) {
-            let v: Value = serde_json::from_str(j.trim())
-                .unwrap_or_else(|e| panic!("bad HIL-RESULT line {j}: {e}"));
-            let step = v["step"].as_str().unwrap_or("?").to_string();
-            results.insert(step, v);
-        } else if let Some(d) = line.strip_prefix("HIL-OUT ") {
-            out_dir = Some(PathBuf::from(d.trim()));
-        } else if let Some(why) = line.strip_prefix("HIL-SKIP ") {
-            skip = Some(why.to_string());
-        }
-    }
-    let status = child.wait().expect("run.sh exit status");
-    if let Some(why) = skip {
-        assert_ne!(mode, "require", "HIL VM stage skipped: {why}");
-        println!("HIL VM stage SKIPPED: {why}");
-        return None;
-    }
-    println!("\nguest results:");
-    let mut steps: Vec<_> = results.iter().collect();
-    steps.sort_by_key(|(k, _)| k.as_str());
-    for (_, v) in steps {
-        println!("  {}", serde_json::to_string_pretty(v).unwrap());
-    }
-    assert!(
-        status.success(),
-        "run.sh failed ({status}); see the console above"
-    );
-    Some((results, out_dir.expect("HIL-OUT line")))
-}
 
 fn f(v: &Value, path: &str) -> f64 {
     let mut x = v;
@@ -274,7 +218,7 @@ fn check_viwod(r: &Value) {
 
 #[test]
 fn vm_stage_can_vivid_and_viwod_on_can() {
-    let Some((res, out)) = run_vm() else {
+    let Some((res, out)) = viwo_hil_tests::vm::run_stage("hil-tests/vm/run.sh") else {
         return;
     };
     let get = |k: &str| {

@@ -24,43 +24,17 @@ root=$PWD
 target=${CARGO_TARGET_DIR:-$root/target}
 work=$target/hil-vm
 mkdir -p "$work"
-stage_start=$(date +%s.%N)
-now() { date +%s.%N; }
-since() { awk -v a="$1" -v b="$(now)" 'BEGIN { printf "%.1f", b - a }'; }
-say() { echo "hil-vm: $*"; }
-skip() { echo "HIL-SKIP $*"; exit 77; }
-
-as_root() {
-    if [ "$(id -u)" = 0 ]; then "$@"
-    elif command -v sudo >/dev/null && sudo -n true 2>/dev/null; then sudo "$@"
-    else return 1; fi
-}
+HIL_NAME=hil-vm
+# shellcheck source=hil-tests/vm/lib.sh
+. hil-tests/vm/lib.sh
+stage_start=$(now)
 
 # ---- 1. host packages --------------------------------------------------------------
 t=$(now)
-need=()
-for p in qemu-system-x86 linux-image-amd64 busybox-static kmod can-utils cpio xz-utils binutils; do
-    dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep "install ok installed" >/dev/null || need+=("$p")
-done
-if [ "${#need[@]}" -gt 0 ]; then
-    say "installing ${need[*]} (apt, --no-install-recommends)"
-    # INITRD=No: the host does not need an initrd for the guest's kernel (saves ~60 s).
-    as_root env DEBIAN_FRONTEND=noninteractive apt-get update -qq \
-        || skip "cannot run apt-get as root (no root, no passwordless sudo): need ${need[*]}"
-    as_root env DEBIAN_FRONTEND=noninteractive INITRD=No apt-get install -y -qq \
-        --no-install-recommends "${need[@]}" >/dev/null \
-        || skip "apt-get install ${need[*]} failed"
-fi
+need_packages qemu-system-x86 linux-image-amd64 busybox-static kmod can-utils cpio xz-utils binutils
 command -v qemu-system-x86_64 >/dev/null || skip "no qemu-system-x86_64 (package qemu-system-x86)"
 t_install=$(since "$t")
-
-# The newest installed Debian kernel that ships the modules the guest needs.
-kver=""
-for m in $(ls -d /lib/modules/*/ 2>/dev/null | sort -V); do
-    v=$(basename "$m")
-    [ -f "/boot/vmlinuz-$v" ] && [ -f "$m/kernel/drivers/net/can/vcan.ko" ] && kver=$v
-done
-[ -n "$kver" ] || skip "no /boot/vmlinuz-* with vcan.ko in /lib/modules (package linux-image-amd64)"
+pick_kernel
 
 # ---- 2. guest binaries ---------------------------------------------------------------
 # The host's own (glibc) builds, exactly as `cargo test --workspace` makes them (the
@@ -88,12 +62,6 @@ t_build=$(since "$t")
 
 # ---- 3. kernel and initramfs (cached per kernel version and init script) -----------
 t=$(now)
-vmlinux=$work/vmlinux-$kver
-if [ ! -s "$vmlinux" ]; then
-    # The plain ELF (PVH entry) boots ~5 s faster than the bzImage under emulation.
-    python3 hil-tests/vm/extract_vmlinux.py "/boot/vmlinuz-$kver" "$vmlinux.tmp" \
-        && mv "$vmlinux.tmp" "$vmlinux" || { rm -f "$vmlinux.tmp"; cp "/boot/vmlinuz-$kver" "$vmlinux"; }
-fi
 modules=(virtio_ring virtio virtio_pci_modern_dev virtio_pci_legacy_dev virtio_pci
          netfs fscache 9pnet 9pnet_virtio 9p can can-raw can-dev vcan vivid)
 # shared libraries of candump and the guest binaries (glibc, libgcc_s, the loader)
@@ -109,13 +77,10 @@ if [ ! -s "$initrd" ]; then
     cp hil-tests/vm/init.sh "$r/init" && chmod +x "$r/init"
     # modules in dependency order, each once
     : > "$r/lib/modules/order"
-    for m in "${modules[@]}"; do
-        modprobe -S "$kver" --show-depends "$m" | awk '$1 == "insmod" { print $2 }' | while read -r ko; do
-            name=$(basename "$ko" .ko)
-            grep -qx "$name" "$r/lib/modules/order" && continue
-            cp "$ko" "$r/lib/modules/$name.ko"
-            echo "$name" >> "$r/lib/modules/order"
-        done
+    module_files "${modules[@]}" | while read -r ko; do
+        name=$(basename "$ko" .ko)
+        cp "$ko" "$r/lib/modules/$name.ko"
+        echo "$name" >> "$r/lib/modules/order"
     done
     # candump (glibc, dynamic) and the libraries it and the guest binaries link
     cp /usr/bin/candump "$r/usr/bin/"
@@ -132,32 +97,14 @@ for b in "${bin_paths[@]}"; do strip --strip-debug -o "$share/bin/$(basename "$b
 cp hil-tests/vm/can.toml "$share/cfg/"
 t_prepare=$(since "$t")
 
-qemu_common=(-nographic -no-reboot -serial stdio -monitor none -m 1024 -smp 1
+qemu_common=(-nographic -no-reboot -serial stdio -monitor none -m 1024 -smp 1 -nic none
     -kernel "$vmlinux" -initrd "$initrd"
     -virtfs "local,path=$share,mount_tag=host,security_model=none,id=host"
     -device isa-debug-exit,iobase=0xf4,iosize=4)
 cmdline="console=ttyS0 panic=-1 loglevel=3"
 
 # ---- 5. KVM only where a probe boot succeeds (a nested KVM hangs after SeaBIOS) -----
-accel=(-accel tcg,thread=multi -cpu max)
-kvm=${VIWO_HIL_KVM:-auto}
-if [ "$kvm" != 0 ] && [ -w /dev/kvm ]; then
-    probe_cache=$work/kvm-probe-$kver
-    if [ ! -f "$probe_cache" ]; then
-        t=$(now)
-        if timeout 15 qemu-system-x86_64 -accel kvm -cpu host "${qemu_common[@]}" \
-            -append "$cmdline probe=1" </dev/null 2>/dev/null | grep HIL-PROBE-OK >/dev/null; then
-            echo yes > "$probe_cache"
-        else
-            echo no > "$probe_cache"
-        fi
-        say "KVM probe boot: $(cat "$probe_cache") ($(since "$t") s)"
-    fi
-    if [ "$(cat "$probe_cache")" = yes ] || [ "$kvm" = 1 ]; then
-        accel=(-accel kvm -cpu host)
-    fi
-fi
-say "accelerator: ${accel[1]}"
+choose_accel "${qemu_common[@]}" -append "$cmdline probe=1"
 
 # ---- 6. boot and run ---------------------------------------------------------------
 t=$(now)

@@ -368,6 +368,9 @@ struct Pump<M: DeviceModel> {
 /// Longest sleep between checks of the stop flag and the fault queue.
 const MAX_WAIT_NS: u64 = 20_000_000;
 
+/// A frame due longer ago than this is lost, not written late (see `Pump::send`).
+const MAX_BACKLOG_NS: u64 = 1_000_000_000;
+
 impl<M: DeviceModel> Pump<M> {
     fn true_s(&self, host_ns: u64) -> f64 {
         host_ns.saturating_sub(self.t0_ns) as f64 * 1e-9
@@ -440,6 +443,13 @@ impl<M: DeviceModel> Pump<M> {
         // may wait for room in the pty as long as it is late (at most 100 ms); a frame
         // on time that finds the pty full is an overrun: the reader is not reading.
         let late_ns = now.saturating_sub(self.last_write_ns);
+        if late_ns > MAX_BACKLOG_NS {
+            // Due this long ago: earlier frames waited for room in a pty nobody reads. A
+            // real device sent it into the void (an overrun); it does not queue seconds
+            // of frames for a reader that comes back later.
+            SimStats::inc(&self.stats.frames_lost);
+            return;
+        }
         let wait_ns = if late_ns > 2_000_000 {
             late_ns.min(100_000_000)
         } else {

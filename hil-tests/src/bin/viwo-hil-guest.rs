@@ -7,6 +7,7 @@
 //! viwo-hil-guest can-capture --interface vcan0 --secs 3 --log capture.jsonl
 //! viwo-hil-guest v4l2        --probe /opt/bin/v4l2_probe --device /dev/video0
 //! viwo-hil-guest viwod       --config can.toml --secs 5
+//! viwo-hil-guest devices     --imu /run/hil/imu --can vcan0
 //! ```
 
 use std::io::Write;
@@ -234,10 +235,70 @@ fn viwod(args: &[String]) -> Result<()> {
     Ok(())
 }
 
+/// The robot's devices for the systemd stage (`vm/systemd-guest.sh`), in their own
+/// process as real hardware would be: the Hi226 on a pty reachable at `--imu PATH` and
+/// the STM32 on the CAN interface `--can IFACE`, both the default `[sim]` models, until
+/// the process is killed.
+fn devices(args: &[String]) -> Result<()> {
+    use std::sync::Arc;
+    use viwo_core::time::{Clock, MonotonicClock};
+    let imu_path = need(args, "--imu")?;
+    let iface = need(args, "--can")?;
+    let cfg = viwo_sim::SimConfig::default();
+    let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
+    let t0 = clock.now_ns();
+    let motion = cfg.motion();
+    let imu = viwo_sim::device::spawn_device(
+        viwo_sim::Hi226Model::new(cfg.imu.clone(), motion.clone(), cfg.seed),
+        std::path::Path::new(&imu_path),
+        clock.clone(),
+        t0,
+        cfg.seed.wrapping_add(1),
+        None,
+    )
+    .with_context(|| format!("simulated Hi226 at {imu_path}"))?;
+    let port = viwo_sim::can::CanPort::open(&iface).with_context(|| format!("CAN {iface}"))?;
+    let stm32 = viwo_sim::can::spawn_can_device(
+        viwo_sim::Stm32Model::new(cfg.stm32.clone(), motion, cfg.seed.wrapping_add(2)),
+        port,
+        viwo_sim::can::CanSimOptions::default(),
+        clock,
+        t0,
+        cfg.seed.wrapping_add(3),
+        None,
+    )
+    .with_context(|| format!("simulated STM32 on {iface}"))?;
+    result(
+        "devices",
+        json!({"imu": imu_path, "pty": imu.path().display().to_string(), "can": iface}),
+    );
+    std::io::stdout().flush()?;
+    let _running = (imu, stm32);
+    // A USB adapter's exclusive flag (TIOCEXCL, set by the serial driver) goes with the
+    // last close: once a killed viwod's file is closed, the restarted one can open the
+    // port. This simulator holds the pty's slave open (raw settings, buffering), which
+    // would keep a killed daemon's flag forever and the restart would get EBUSY; so the
+    // device clears it (TIOCNXCL) as the kernel would. Root may open an exclusive tty.
+    let slave = std::fs::canonicalize(&imu_path).with_context(|| imu_path.clone())?;
+    loop {
+        std::thread::sleep(Duration::from_millis(200));
+        let f = std::os::unix::fs::OpenOptionsExt::custom_flags(
+            std::fs::OpenOptions::new().read(true),
+            libc::O_NOCTTY,
+        )
+        .open(&slave);
+        if let Ok(f) = f {
+            use std::os::fd::AsRawFd;
+            // SAFETY: TIOCNXCL takes no argument; the fd is open for the call.
+            unsafe { libc::ioctl(f.as_raw_fd(), libc::TIOCNXCL) };
+        }
+    }
+}
+
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let Some(cmd) = args.first().cloned() else {
-        eprintln!("usage: viwo-hil-guest can-driver|can-capture|v4l2|viwod ...");
+        eprintln!("usage: viwo-hil-guest can-driver|can-capture|v4l2|viwod|devices ...");
         return ExitCode::from(2);
     };
     let rest = &args[1..];
@@ -246,6 +307,7 @@ fn main() -> ExitCode {
         "can-capture" => can_capture(rest),
         "v4l2" => v4l2(rest),
         "viwod" => viwod(rest),
+        "devices" => devices(rest),
         other => Err(anyhow::anyhow!("unknown step {other}")),
     };
     match r {
