@@ -78,8 +78,12 @@ fn state(show: &HashMap<String, String>) -> String {
 }
 
 /// The field log of the last run (restart → stop): complete, the IMU's samples with
-/// strictly increasing stamps and device sequence numbers that skip nothing, at the
-/// device's 200 Hz over the span their stamps cover.
+/// strictly increasing stamps, at the device's 200 Hz by its own clock (nothing lost
+/// on the way to the log), and stamps that span the device's time: a backlog from
+/// before the restart, drained in one burst and stamped at its receive time, would
+/// squeeze tens of seconds of samples into a few (found here: 40 s of a pty's backlog
+/// in 6 s, before the driver discarded what was buffered before its open and the
+/// simulator stopped queueing frames for a reader that was gone).
 fn check_field_log(path: &Path) {
     let log = viwo_record::LogFile::open(path).unwrap();
     assert!(
@@ -87,35 +91,40 @@ fn check_field_log(path: &Path) {
         "{} is complete after the stop",
         path.display()
     );
-    let (mut n, mut first, mut last, mut out_of_order, mut gaps) = (0u64, None, 0u64, 0, 0u64);
-    let mut last_seq = None;
+    let mut samples = Vec::new();
     for m in log.messages().unwrap() {
-        if m.topic() != "/viwo/imu" {
-            continue;
+        if m.topic() == "/viwo/imu" {
+            let s = viwo_record::ros::decode_viwo_imu(m.data()).unwrap();
+            samples.push((s.seq, s.t_host_ns, s.t_device_ns));
         }
-        let s = viwo_record::ros::decode_viwo_imu(m.data()).unwrap();
-        n += 1;
-        first.get_or_insert(s.t_host_ns);
-        if s.t_host_ns <= last {
-            out_of_order += 1;
-        }
-        last = s.t_host_ns;
-        if let Some(p) = last_seq {
-            gaps += s.seq.saturating_sub(p + 1);
-        }
-        last_seq = Some(s.seq);
     }
-    let span_s = (last - first.unwrap_or(last)) as f64 / 1e9;
-    let rate = (n as f64 - 1.0) / span_s;
-    println!(
-        "field log: {n} IMU samples over {span_s:.2} s of stamps ({rate:.1} Hz), {gaps} \
-         sequence gaps, {out_of_order} out of order"
-    );
+    let n = samples.len();
     assert!(n >= 1000, "IMU samples in the field log: {n}");
+    let out_of_order = samples.windows(2).filter(|w| w[1].1 <= w[0].1).count();
+    let gaps: u64 = samples
+        .windows(2)
+        .map(|w| w[1].0.saturating_sub(w[0].0 + 1))
+        .sum();
+    let (first, last) = (samples[0], samples[n - 1]);
+    let host_s = (last.1 - first.1) as f64 / 1e9;
+    let device_s = (last.2 - first.2) as f64 / 1e9;
+    let device_rate = (n - 1) as f64 / device_s;
+    let ratio = host_s / device_s;
+    println!(
+        "field log: {n} IMU samples, {device_rate:.2} Hz by the device clock, stamps over \
+         {host_s:.2} s for {device_s:.2} s of device time ({ratio:.4}), {gaps} sequence \
+         gaps, {out_of_order} out of order"
+    );
     assert_eq!(out_of_order, 0, "stamps strictly increase");
+    assert_eq!(gaps, 0, "every published sample is in the log");
     assert!(
-        (rate - 200.0).abs() <= 4.0,
-        "IMU at {rate} Hz by its stamps"
+        (device_rate - 200.0).abs() <= 2.0,
+        "IMU at {device_rate} Hz by the device"
+    );
+    // ≤ 1 s of the simulator's late frames may arrive at once after the restart
+    assert!(
+        (0.95..=1.02).contains(&ratio),
+        "stamp span / device span = {ratio}"
     );
 }
 
@@ -237,4 +246,15 @@ fn vm_stage_viwod_under_systemd_as_pid_1() {
         "systemd stage: {} s total (install {} s, build {} s, image {} s, boot+checks {} s, accel {})",
         t["total_s"], t["install_s"], t["build_s"], t["image_s"], t["vm_s"], t["accel"]
     );
+}
+
+/// The field-log check alone, on the output of an earlier run of the stage
+/// (`VIWO_HIL_SYSTEMD_OUT=$PWD/target/hil-vm/systemd-share/out` from the repository
+/// root: an absolute path, the test runs in `hil-tests/`), without booting the VM.
+#[test]
+fn field_log_of_an_earlier_run() {
+    let Some(dir) = std::env::var_os("VIWO_HIL_SYSTEMD_OUT") else {
+        return;
+    };
+    check_field_log(&Path::new(&dir).join("field.mcap"));
 }
