@@ -109,22 +109,27 @@ fn check_field_log(path: &Path) {
     let host_s = (last.1 - first.1) as f64 / 1e9;
     let device_s = (last.2 - first.2) as f64 / 1e9;
     let device_rate = (n - 1) as f64 / device_s;
-    let ratio = host_s / device_s;
+    // samples the device sent that never reached the driver (200 Hz by its clock)
+    let missing = (device_s * 200.0).round() - (n - 1) as f64;
+    let squeezed_s = device_s - host_s;
     println!(
-        "field log: {n} IMU samples, {device_rate:.2} Hz by the device clock, stamps over \
-         {host_s:.2} s for {device_s:.2} s of device time ({ratio:.4}), {gaps} sequence \
-         gaps, {out_of_order} out of order"
+        "field log: {n} IMU samples, {device_rate:.2} Hz by the device clock ({missing} \
+         missing), stamps over {host_s:.2} s for {device_s:.2} s of device time \
+         ({squeezed_s:.2} s squeezed), {gaps} sequence gaps, {out_of_order} out of order"
     );
     assert_eq!(out_of_order, 0, "stamps strictly increase");
     assert_eq!(gaps, 0, "every published sample is in the log");
+    // What the device sent while nobody read may be lost at the restart (as from a real
+    // adapter), at most a second and a half of it; nothing after.
     assert!(
-        (device_rate - 200.0).abs() <= 2.0,
-        "IMU at {device_rate} Hz by the device"
+        missing <= 300.0,
+        "{missing} IMU samples missing by the device clock"
     );
-    // ≤ 1 s of the simulator's late frames may arrive at once after the restart
+    // The simulator's frames from the last second before the reader came back arrive
+    // at once (≤ 1 s squeezed); the backlog bug squeezed 40 s into 6.
     assert!(
-        (0.95..=1.02).contains(&ratio),
-        "stamp span / device span = {ratio}"
+        (-0.3..=1.2).contains(&squeezed_s),
+        "stamps over {host_s} s for {device_s} s of device time"
     );
 }
 
