@@ -16,7 +16,7 @@ use viwo_drivers::stm32_can::can_translator;
 use viwo_drivers::stm32_session::{CommandArbiter, McuSession};
 use viwo_fusion::{Fusion, ImuInput};
 use viwo_record::log::RateGate;
-use viwo_slam::{Intrinsics, Slam};
+use viwo_slam::Slam;
 use viwod::{Config, Mode};
 
 use crate::input::{FuzzClock, Input, MemConnector, Read};
@@ -140,15 +140,7 @@ fn build(cfg: &Config, mode: Mode, depth: &mut Depth) {
         let mut slam_cfg = cfg.slam.clone();
         slam_cfg.map_db = None;
         slam_cfg.loop_closure.vocabulary = None;
-        let k = Intrinsics {
-            width: 64,
-            height: 48,
-            fx: 60.0,
-            fy: 60.0,
-            cx: 31.5,
-            cy: 23.5,
-            ..Intrinsics::d435_640x480()
-        };
+        let k = crate::small_camera();
         if let Ok(mut slam) = Slam::new(slam_cfg, k, t_base_cam, None) {
             // Three frames of the textured wall, stepping right.
             let script = [

@@ -29,6 +29,20 @@ pub mod map;
 pub mod seeds;
 pub mod serial;
 
+/// The 64×48 camera of the targets that build a SLAM (`config`, `map_db`) and of the
+/// seed map: small, so that a SLAM per input stays cheap.
+pub fn small_camera() -> viwo_slam::Intrinsics {
+    viwo_slam::Intrinsics {
+        width: 64,
+        height: 48,
+        fx: 60.0,
+        fy: 60.0,
+        cx: 31.5,
+        cy: 23.5,
+        ..viwo_slam::Intrinsics::d435_640x480()
+    }
+}
+
 pub use bus::bus_samples;
 pub use can::can_frames;
 pub use config::config;

@@ -7,7 +7,7 @@ use nalgebra::Isometry3;
 use viwo_slam::db::{CloudPoint, NodeData};
 use viwo_slam::map::{self, GridConfig};
 use viwo_slam::vocabulary::Vocabulary;
-use viwo_slam::{Intrinsics, MapDb, Slam, SlamConfig, SlamMode};
+use viwo_slam::{MapDb, Slam, SlamConfig, SlamMode};
 
 use crate::Depth;
 use crate::input::Input;
@@ -91,15 +91,7 @@ fn load_into_slam(path: &Path) -> bool {
         map_db: Some(path.to_path_buf()),
         ..SlamConfig::default()
     };
-    let k = Intrinsics {
-        width: 64,
-        height: 48,
-        fx: 60.0,
-        fy: 60.0,
-        cx: 31.5,
-        cy: 23.5,
-        ..Intrinsics::d435_640x480()
-    };
+    let k = crate::small_camera();
     Slam::new(cfg, k, Isometry3::identity(), None).is_ok()
 }
 

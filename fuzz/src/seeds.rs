@@ -606,14 +606,9 @@ fn map_file(dir: &Path) -> Result<Vec<u8>, SeedError> {
     let path = dir.join("seed.db");
     let mut db = MapDb::open(&path).map_err(|e| e.to_string())?;
     let k = Intrinsics {
-        width: 64,
-        height: 48,
-        fx: 60.0,
-        fy: 60.0,
-        cx: 31.5,
-        cy: 23.5,
         depth_scale_m: 0.001,
         distortion: Distortion::PlumbBob([0.01, -0.002, 0.0, 0.0, 0.0]),
+        ..crate::small_camera()
     };
     let t_base_cam =
         Isometry3::from_parts(Translation3::new(0.1, 0.0, 0.3), camera_pose(0).rotation);
