@@ -57,6 +57,46 @@ module_files() {
     done | awk '!seen[$0]++'
 }
 
+# initramfs_modules ROOT MODULE...: the modules and their dependencies as
+# ROOT/lib/modules/NAME.ko, their load order in ROOT/lib/modules/order (the /init
+# scripts insmod them in that order).
+initramfs_modules() {
+    local r=$1 ko name
+    shift
+    mkdir -p "$r/lib/modules"
+    : > "$r/lib/modules/order"
+    module_files "$@" | while read -r ko; do
+        name=$(basename "$ko" .ko)
+        cp "$ko" "$r/lib/modules/$name.ko"
+        echo "$name" >> "$r/lib/modules/order"
+    done
+}
+
+# pack_cpio ROOT OUT: ROOT as a newc cpio archive (an initramfs) at OUT, atomically.
+pack_cpio() {
+    (cd "$1" && find . | cpio -o -H newc --quiet) > "$2.tmp" && mv "$2.tmp" "$2"
+}
+
+# boot_guest TIMEOUT CONSOLE APPEND: boots QEMU with $accel and $qemu_common and the
+# kernel command line APPEND under `timeout TIMEOUT`, the console teed to CONSOLE;
+# sets $t_vm (s) and $guest_ok (1 when the guest left through isa-debug-exit with 0).
+boot_guest() {
+    local t qemu_status
+    t=$(now)
+    set +e
+    timeout "$1" qemu-system-x86_64 "${accel[@]}" "${qemu_common[@]}" \
+        -append "$3" </dev/null 2>&1 | tee "$2"
+    qemu_status=${PIPESTATUS[0]}
+    set -e
+    t_vm=$(since "$t")
+    guest_ok=0
+    case $qemu_status in
+        1) guest_ok=1 ;;                             # debug-exit 0: the guest ran every step
+        124) say "QEMU killed after $1 s (guest hung?)" ;;
+        *) say "QEMU exited with $qemu_status" ;;
+    esac
+}
+
 # choose_accel QEMU-ARGS...: sets $accel to KVM only where a probe boot with these
 # arguments prints HIL-PROBE-OK within 15 s (a nested KVM hangs after SeaBIOS; the
 # answer is cached per kernel), else to TCG. VIWO_HIL_KVM=0 never tries, =1 always

@@ -76,18 +76,13 @@ if [ ! -s "$initrd" ]; then
     ln -s busybox "$r/bin/sh"   # /init's interpreter
     cp hil-tests/vm/init.sh "$r/init" && chmod +x "$r/init"
     # modules in dependency order, each once
-    : > "$r/lib/modules/order"
-    module_files "${modules[@]}" | while read -r ko; do
-        name=$(basename "$ko" .ko)
-        cp "$ko" "$r/lib/modules/$name.ko"
-        echo "$name" >> "$r/lib/modules/order"
-    done
+    initramfs_modules "$r" "${modules[@]}"
     # candump (glibc, dynamic) and the libraries it and the guest binaries link
     cp /usr/bin/candump "$r/usr/bin/"
     for lib in $libs; do
         mkdir -p "$r$(dirname "$lib")" && cp -L "$lib" "$r$lib"
     done
-    (cd "$r" && find . | cpio -o -H newc --quiet) > "$initrd.tmp" && mv "$initrd.tmp" "$initrd"
+    pack_cpio "$r" "$initrd"
 fi
 
 # ---- 4. the share: binaries, configs, output ---------------------------------------
@@ -107,20 +102,7 @@ cmdline="console=ttyS0 panic=-1 loglevel=3"
 choose_accel "${qemu_common[@]}" -append "$cmdline probe=1"
 
 # ---- 6. boot and run ---------------------------------------------------------------
-t=$(now)
-console=$work/console.log
-set +e
-timeout "${VIWO_HIL_TIMEOUT:-420}" qemu-system-x86_64 "${accel[@]}" "${qemu_common[@]}" \
-    -append "$cmdline rust_log=${VIWO_HIL_RUST_LOG:-warn}" </dev/null 2>&1 | tee "$console"
-qemu_status=${PIPESTATUS[0]}
-set -e
-t_vm=$(since "$t")
-guest_ok=0
-case $qemu_status in
-    1) guest_ok=1 ;;                                 # debug-exit 0: every step ran
-    124) say "QEMU killed after ${VIWO_HIL_TIMEOUT:-420} s (guest hung?)" ;;
-    *) say "QEMU exited with $qemu_status" ;;
-esac
+boot_guest "${VIWO_HIL_TIMEOUT:-420}" "$work/console.log" "$cmdline rust_log=${VIWO_HIL_RUST_LOG:-warn}"
 
 # ---- 7. host side: decode the guest's candump capture with the DBC (cantools) ------
 py=$root/target/pyenv/bin/python

@@ -75,13 +75,8 @@ if [ ! -s "$initrd" ]; then
     cp /usr/bin/busybox "$r/bin/busybox"
     ln -s busybox "$r/bin/sh"
     cp hil-tests/vm/systemd-initrd.sh "$r/init" && chmod +x "$r/init"
-    : > "$r/lib/modules/order"
-    module_files "${initrd_modules[@]}" | while read -r ko; do
-        name=$(basename "$ko" .ko)
-        cp "$ko" "$r/lib/modules/$name.ko"
-        echo "$name" >> "$r/lib/modules/order"
-    done
-    (cd "$r" && find . | cpio -o -H newc --quiet) > "$initrd.tmp" && mv "$initrd.tmp" "$initrd"
+    initramfs_modules "$r" "${initrd_modules[@]}"
+    pack_cpio "$r" "$initrd"
     rm -rf "$r"
 fi
 
@@ -105,20 +100,7 @@ cmdline="console=ttyS0 panic=-1 loglevel=3 systemd.show_status=0 rd.udev.log_lev
 
 # ---- 6. accelerator, boot, checks --------------------------------------------------
 choose_accel "${qemu_common[@]}" -append "$cmdline probe=1"
-t=$(now)
-console=$work/systemd-console.log
-set +e
-timeout "${VIWO_HIL_TIMEOUT:-600}" qemu-system-x86_64 "${accel[@]}" "${qemu_common[@]}" \
-    -append "$cmdline" </dev/null 2>&1 | tee "$console"
-qemu_status=${PIPESTATUS[0]}
-set -e
-t_vm=$(since "$t")
-guest_ok=0
-case $qemu_status in
-    1) guest_ok=1 ;;                                 # debug-exit 0: every check ran
-    124) say "QEMU killed after ${VIWO_HIL_TIMEOUT:-600} s (guest hung?)" ;;
-    *) say "QEMU exited with $qemu_status" ;;
-esac
+boot_guest "${VIWO_HIL_TIMEOUT:-600}" "$work/systemd-console.log" "$cmdline"
 echo "HIL-RESULT {\"step\":\"timing\",\"accel\":\"${accel[1]}\",\"install_s\":$t_install,\"build_s\":$t_build,\"image_s\":$t_image,\"prepare_s\":$t_prepare,\"vm_s\":$t_vm,\"total_s\":$(since "$stage_start")}"
 echo "HIL-OUT $share/out"
 [ "$guest_ok" = 1 ] || exit 1
