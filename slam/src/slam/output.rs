@@ -1,0 +1,104 @@
+//! What the SLAM gives out: saving and checkpointing the map, the keyframe trajectory, clouds and the occupancy grid.
+
+use super::*;
+
+impl Slam {
+    /// Saves the map into the database in one transaction: every node's pose and
+    /// weight, the data of the nodes not stored yet (each node's data is written once),
+    /// the links, and the removal of merged nodes. A kill during the save leaves the
+    /// previous save. Localization mode saves nothing (the map is not changed).
+    pub fn save(&mut self) -> Result<(), SlamError> {
+        if self.cfg.mode == SlamMode::Localization {
+            return Ok(());
+        }
+        let nodes: Vec<(StoredNode, Option<&NodeData>)> = self
+            .nodes
+            .iter()
+            .map(|(id, n)| {
+                let pose = self
+                    .graph
+                    .poses
+                    .get(id)
+                    .copied()
+                    .unwrap_or_else(Isometry3::identity);
+                let stored = StoredNode {
+                    id: *id,
+                    t_ns: n.t_ns,
+                    weight: n.weight,
+                    pose,
+                };
+                (stored, n.data.as_deref().filter(|_| !n.stored))
+            })
+            .collect();
+        self.db
+            .save_graph(&nodes, &self.graph.edges, &self.unsaved_removals)?;
+        for n in self.nodes.values_mut() {
+            n.stored |= n.data.is_some();
+        }
+        self.unsaved_removals.clear();
+        self.stats.checkpoints += 1;
+        Ok(())
+    }
+
+    /// While mapping into a map file: saves the map when `checkpoint_s` of frames have
+    /// passed since the last save. A failed save (a full disk) does not stop the
+    /// mapping: it is counted, kept for [`Slam::checkpoint_error`], and retried at the
+    /// next checkpoint.
+    pub(super) fn maybe_checkpoint(&mut self, t_ns: i64) {
+        if self.cfg.mode != SlamMode::Mapping || self.cfg.map_db.is_none() {
+            return;
+        }
+        let last = *self.last_checkpoint_ns.get_or_insert(t_ns);
+        if (t_ns.saturating_sub(last) as f64) < self.cfg.checkpoint_s * 1e9 {
+            return;
+        }
+        self.last_checkpoint_ns = Some(t_ns);
+        match self.save() {
+            Ok(()) => self.checkpoint_error = None,
+            Err(e) => {
+                self.stats.checkpoint_errors += 1;
+                self.checkpoint_error = Some(e.to_string());
+            }
+        }
+    }
+
+    /// Why the latest checkpoint failed (`None` once one succeeds again).
+    pub fn checkpoint_error(&self) -> Option<&str> {
+        self.checkpoint_error.as_deref()
+    }
+
+    /// Optimized keyframe trajectory, `T_map_base` by image time.
+    pub fn keyframe_trajectory(&self) -> Vec<(i64, Isometry3<f64>)> {
+        let tbc = self.t_base_cam.inverse();
+        self.nodes
+            .iter()
+            .filter_map(|(id, n)| Some((n.t_ns, self.graph.poses.get(id)? * tbc)))
+            .collect()
+    }
+
+    /// Nodes with their poses and clouds (WM from memory, LTM from the database).
+    pub fn clouds(&self) -> Result<Vec<NodeCloud>, SlamError> {
+        let mut out = Vec::new();
+        for (id, n) in &self.nodes {
+            let Some(pose) = self.graph.poses.get(id) else {
+                continue;
+            };
+            match &n.data {
+                Some(d) => out.push((*pose, d.cloud.clone())),
+                None => {
+                    if let Some(d) = self.db.node_data(*id)? {
+                        out.push((*pose, d.cloud));
+                    }
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// The occupancy grid of the whole map.
+    pub fn occupancy_grid(&self) -> Result<OccupancyGrid, SlamError> {
+        let c = self.clouds()?;
+        map::occupancy_grid(&self.cfg.grid, c.iter().map(|(p, v)| (*p, v.as_slice())))
+            .map_err(SlamError::Map)
+    }
+}
