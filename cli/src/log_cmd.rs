@@ -635,13 +635,9 @@ pub fn pipeline(path: &Path, args: &PipelineArgs) -> Result<()> {
             bar.set_position(k as u64);
         }
         if *kind == 0 {
-            let _ = filter.push_wheel(&viwod::fusion_thread::wheel_input(&s.wheel[*i].1));
-        } else if let Ok(Some(o)) = filter.push_imu(&viwod::fusion_thread::imu_input(&s.imu[*i].1))
-        {
-            outputs.push(viwod::fusion_thread::odometry_msg(
-                &o,
-                outputs.len() as u64 + 1,
-            ));
+            let _ = filter.push_wheel(&viwod::convert::wheel_input(&s.wheel[*i].1));
+        } else if let Ok(Some(o)) = filter.push_imu(&viwod::convert::imu_input(&s.imu[*i].1)) {
+            outputs.push(viwod::convert::odometry_msg(&o, outputs.len() as u64 + 1));
         }
     }
     bar.finish_and_clear();
@@ -720,12 +716,12 @@ pub fn pipeline(path: &Path, args: &PipelineArgs) -> Result<()> {
         imu: s
             .imu
             .iter()
-            .map(|(_, v)| viwod::fusion_thread::imu_input(v))
+            .map(|(_, v)| viwod::convert::imu_input(v))
             .collect(),
         wheel: s
             .wheel
             .iter()
-            .map(|(_, v)| viwod::fusion_thread::wheel_input(v))
+            .map(|(_, v)| viwod::convert::wheel_input(v))
             .collect(),
         truth: s.truth,
         live: s.visual,

@@ -272,7 +272,7 @@ impl SlamReplay<'_> {
         // The log's depth unit exactly (camera_info carries it as f32).
         let k = Intrinsics {
             depth_scale_m: ros::DEPTH_UNIT_M,
-            ..viwod::slam_thread::intrinsics_of(info)?
+            ..viwod::convert::intrinsics_of(info)?
         };
         let t_base_cam = self
             .cfg

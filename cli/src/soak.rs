@@ -430,7 +430,7 @@ fn watch(
         while let Some(m) = odom_sub.recv_sample()? {
             let t = m.t_host_ns as i64;
             let p = Vector3::from(m.position_m);
-            let pose = viwod::slam_thread::odom_pose(&m);
+            let pose = viwod::convert::odom_pose(&m);
             let v = pose.rotation * Vector3::from(m.linear_m_s);
             // Continuity of odom_combined: its largest jump between two consecutive
             // outputs, the step less the motion its velocity gives over their interval
@@ -456,7 +456,7 @@ fn watch(
                 .find(|(tm, _)| *tm <= t)
                 .map_or_else(Isometry3::identity, |(_, x)| *x);
             if let Some(g) = truth.at(t) {
-                let in_map = t_map_odom * viwod::slam_thread::odom_pose(&m);
+                let in_map = t_map_odom * viwod::convert::odom_pose(&m);
                 fused
                     .v
                     .push((t, in_map.translation.vector, g.translation.vector));

@@ -5,7 +5,7 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use nalgebra::{Isometry3, Matrix6};
+use nalgebra::Isometry3;
 use viwo_bus::{
     Bus, BusError, DynamicTransform, FusionHealth, ImuSample, Odometry, Publisher, Subscriber,
     VisualPoseMsg, WheelSample,
@@ -15,79 +15,8 @@ use viwo_core::tf::frames;
 use viwo_core::time::Clock;
 use viwo_fusion::{Fusion, FusionConfig};
 
+use crate::convert::{imu_input, odometry_msg, visual_input, wheel_input};
 use crate::tf::transform_msg;
-
-/// The filter input for a bus IMU sample.
-pub fn imu_input(s: &ImuSample) -> viwo_fusion::types::ImuInput {
-    viwo_fusion::types::ImuInput {
-        t_ns: s.t_host_ns as i64,
-        gyro_rad_s: s.gyro_rad_s,
-        accel_m_s2: s.accel_m_s2,
-    }
-}
-
-/// The filter input for a bus wheel sample.
-pub fn wheel_input(w: &WheelSample) -> viwo_fusion::types::WheelTicks {
-    viwo_fusion::types::WheelTicks {
-        t_ns: w.t_host_ns as i64,
-        left_ticks: w.left_ticks,
-        right_ticks: w.right_ticks,
-    }
-}
-
-/// The filter input for a bus visual pose (all-zero covariance = configured σ), in the
-/// filter's frame: the map pose moved by the message's `T_map_odom`⁻¹, so that a loop
-/// closure moves map→odom and never the fused odometry (REP-105).
-pub fn visual_input(v: &VisualPoseMsg) -> viwo_fusion::types::VisualPose {
-    let iso = crate::tf::pose_from_xyzw;
-    let pose = iso(v.position_m, v.orientation_xyzw);
-    // A sender that leaves T_map_odom zeroed means the identity.
-    let map_to_odom = if v.map_to_odom_xyzw.iter().all(|c| *c == 0.0) {
-        Isometry3::identity()
-    } else {
-        iso(v.map_to_odom_position_m, v.map_to_odom_xyzw)
-    };
-    let covariance = if v.covariance.iter().all(|c| *c == 0.0) {
-        None
-    } else {
-        Some(Matrix6::from_row_slice(&v.covariance))
-    };
-    viwo_fusion::types::VisualPose {
-        t_ns: v.t_host_ns as i64,
-        pose,
-        covariance,
-        reset: v.flags & 1 != 0,
-    }
-    .in_odom_frame(&map_to_odom)
-}
-
-/// The bus message for a filter output.
-pub fn odometry_msg(o: &viwo_fusion::Output, seq: u64) -> Odometry {
-    let q = o.orientation.quaternion();
-    let flat = |m: &Matrix6<f64>| -> [f64; 36] { std::array::from_fn(|i| m[(i / 6, i % 6)]) };
-    let mut flags = Odometry::INITIALIZED;
-    if o.slipping {
-        flags |= Odometry::SLIPPING;
-    }
-    if o.anchored {
-        flags |= Odometry::ANCHORED;
-    }
-    if o.refusing_visual {
-        flags |= Odometry::REFUSING_VISUAL;
-    }
-    Odometry {
-        seq,
-        t_host_ns: o.t_ns.max(0) as u64,
-        position_m: o.position_m.into(),
-        orientation_xyzw: [q.i, q.j, q.k, q.w],
-        linear_m_s: o.linear_velocity_m_s.into(),
-        angular_rad_s: o.angular_velocity_rad_s.into(),
-        pose_covariance: flat(&o.pose_covariance),
-        twist_covariance: flat(&o.twist_covariance),
-        flags,
-        reserved: 0,
-    }
-}
 
 /// Why the fusion thread stopped.
 #[derive(Debug, thiserror::Error)]

@@ -4,6 +4,7 @@
 pub mod camera;
 pub mod can;
 pub mod config;
+pub mod convert;
 pub mod fusion_thread;
 pub mod notify;
 pub mod realtime;
