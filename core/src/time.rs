@@ -101,6 +101,10 @@ pub fn wall_clock_unix_s() -> u64 {
 
 /// A clock that only moves when told to: for tests, offline replay and simulation
 /// faster than real time. Cloning shares the same time.
+///
+/// A [`SimClock::new`] clock makes a sleeper wait until another thread moves the time
+/// past its wake-up; a [`SimClock::stepping`] one moves the time to the wake-up itself
+/// (a discrete-event clock), so code that sleeps can be run on one thread.
 #[derive(Debug, Clone, Default)]
 pub struct SimClock {
     inner: Arc<SimInner>,
@@ -109,6 +113,7 @@ pub struct SimClock {
 #[derive(Debug, Default)]
 struct SimInner {
     now_ns: AtomicU64,
+    stepping: bool,
     lock: std::sync::Mutex<()>,
     cond: std::sync::Condvar,
 }
@@ -119,6 +124,18 @@ impl SimClock {
         let c = SimClock::default();
         c.inner.now_ns.store(t0_ns, Ordering::SeqCst);
         c
+    }
+
+    /// A simulated clock starting at `t0_ns` on which sleeping moves the time forward
+    /// to the wake-up instead of waiting.
+    pub fn stepping(t0_ns: u64) -> Self {
+        SimClock {
+            inner: Arc::new(SimInner {
+                now_ns: AtomicU64::new(t0_ns),
+                stepping: true,
+                ..SimInner::default()
+            }),
+        }
     }
 
     /// Set the time to `t_ns` (ignored if it would go backwards) and wake sleepers.
@@ -142,6 +159,10 @@ impl Clock for SimClock {
     }
 
     fn sleep_until_ns(&self, t_ns: u64) {
+        if self.inner.stepping {
+            self.set_ns(t_ns);
+            return;
+        }
         let mut guard = match self.inner.lock.lock() {
             Ok(g) => g,
             Err(poisoned) => poisoned.into_inner(),
@@ -193,5 +214,17 @@ mod tests {
         assert!(woke_at >= 5_000);
         c.set_ns(10); // backwards: ignored
         assert_eq!(c.now_ns(), 5_000);
+    }
+
+    #[test]
+    fn a_stepping_clock_jumps_to_the_wake_up_and_never_back() {
+        let c = SimClock::stepping(1_000);
+        c.sleep_until_ns(5_000);
+        assert_eq!(c.now_ns(), 5_000);
+        c.sleep_until_ns(2_000); // in the past: no wait, no jump back
+        assert_eq!(c.now_ns(), 5_000);
+        let shared = c.clone();
+        shared.advance_ns(500);
+        assert_eq!(c.now_ns(), 5_500);
     }
 }
