@@ -59,7 +59,13 @@ pub fn run_python(script_name: &str, args: &[&str], stdin: &str, package: &str) 
         Err(e) => return missing(package, &format!("cannot start {}: {e}", python())),
     };
     if let Some(mut s) = child.stdin.take() {
-        s.write_all(stdin.as_bytes()).unwrap();
+        // A script that exits before reading (a missing package: exit code 3) closes the
+        // pipe; its exit status below says what happened.
+        if let Err(e) = s.write_all(stdin.as_bytes())
+            && e.kind() != std::io::ErrorKind::BrokenPipe
+        {
+            panic!("writing to {script_name}: {e}");
+        }
     }
     let out = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
