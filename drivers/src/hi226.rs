@@ -2,18 +2,17 @@
 //! [`DeviceHealth`] out.
 
 use std::sync::Arc;
-use std::time::Duration;
 
 use firmware_protocol::hi226::{self, DecodeError, Event, Frame};
 use serde::Deserialize;
-use viwo_bus::{DeviceKind, ImuSample, LinkState};
-use viwo_core::component::{Component, Progress};
+use viwo_bus::{DeviceKind, ImuSample};
 use viwo_core::time::Clock;
 use viwo_core::timesync::{ClockTranslator, TranslatorConfig, frame_latency_ns};
 
+use crate::framed::{FramedDriver, Protocol, health_error};
 use crate::health::{DecodeCounters, HealthTracker};
-use crate::link::{Link, LinkEvent, LinkSettings};
-use crate::transport::Connector;
+use crate::link::{Link, LinkSettings};
+use crate::transport::{Connector, Transport};
 use crate::{DriverError, Outputs};
 
 /// The `[imu]` section of the daemon configuration.
@@ -100,12 +99,15 @@ pub fn frame_to_sample(frame: &Frame, gravity_m_s2: f64) -> Option<ImuSample> {
     Some(s)
 }
 
-/// The Hi226 driver. Generic over the connector so the same code reads a real port, a
-/// pty with a simulated device, or a test transport.
-pub struct Hi226Driver<C: Connector, O: Outputs<ImuSample>> {
+/// The Hi226 driver: the framed-device loop with the Hi226 protocol. Generic over the
+/// connector so the same code reads a real port, a pty with a simulated device, or a
+/// test transport.
+pub type Hi226Driver<C, O> = FramedDriver<C, Hi226<O>>;
+
+/// The Hi226 protocol: frames decoded, converted to SI units and stamped on the host
+/// clock through the device's 1 ms counter.
+pub struct Hi226<O> {
     cfg: Hi226Config,
-    link: Link<C>,
-    clock: Arc<dyn Clock>,
     decoder: hi226::Decoder,
     time: ClockTranslator,
     out: O,
@@ -113,7 +115,6 @@ pub struct Hi226Driver<C: Connector, O: Outputs<ImuSample>> {
     drops: u64,
     legacy_frames: u64,
     health: HealthTracker,
-    buf: Vec<u8>,
     last_decode_error: Option<DecodeError>,
     /// Samples of the current read (reused allocation).
     batch: Vec<ImuSample>,
@@ -121,19 +122,9 @@ pub struct Hi226Driver<C: Connector, O: Outputs<ImuSample>> {
     last_published_ns: u64,
 }
 
-impl<C: Connector, O: Outputs<ImuSample>> std::fmt::Debug for Hi226Driver<C, O> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Hi226Driver")
-            .field("port", &self.link.port())
-            .field("seq", &self.seq)
-            .finish()
-    }
-}
-
-/// How long one `process` call may block waiting for bytes.
-const WAIT: Duration = Duration::from_millis(20);
-
-impl<C: Connector, O: Outputs<ImuSample>> Hi226Driver<C, O> {
+impl<C: Connector<Transport: Transport<Item = u8>>, O: Outputs<ImuSample>>
+    FramedDriver<C, Hi226<O>>
+{
     /// A driver reading through `connector`, publishing to `out`. Fails only on an
     /// invalid configuration.
     pub fn new(
@@ -144,39 +135,37 @@ impl<C: Connector, O: Outputs<ImuSample>> Hi226Driver<C, O> {
     ) -> Result<Self, DriverError> {
         let now = clock.now_ns();
         let time = ClockTranslator::new(cfg.translator()).map_err(DriverError::Config)?;
-        Ok(Hi226Driver {
-            link: Link::new(connector, clock.clone(), cfg.link),
-            health: HealthTracker::new(DeviceKind::Imu, 1_000_000_000, now),
-            cfg,
-            clock,
-            decoder: hi226::Decoder::new(),
-            time,
-            out,
-            seq: 0,
-            drops: 0,
-            legacy_frames: 0,
-            buf: vec![0u8; 4096],
-            last_decode_error: None,
-            batch: Vec::with_capacity(64),
-            last_published_ns: 0,
-        })
+        let link = Link::new(connector, clock, cfg.link);
+        Ok(FramedDriver::from_parts(
+            link,
+            Hi226 {
+                health: HealthTracker::new(DeviceKind::Imu, 1_000_000_000, now),
+                cfg,
+                decoder: hi226::Decoder::new(),
+                time,
+                out,
+                seq: 0,
+                drops: 0,
+                legacy_frames: 0,
+                last_decode_error: None,
+                batch: Vec::with_capacity(64),
+                last_published_ns: 0,
+            },
+        ))
     }
 
     /// The decoder's counters.
     pub fn decoder_stats(&self) -> &hi226::Stats {
-        self.decoder.stats()
+        self.proto.decoder.stats()
     }
 
     /// The outputs (for tests that collect samples).
     pub fn outputs(&self) -> &O {
-        &self.out
+        &self.proto.out
     }
+}
 
-    /// Samples published so far.
-    pub fn published(&self) -> u64 {
-        self.seq
-    }
-
+impl<O: Outputs<ImuSample>> Hi226<O> {
     fn decode_counters(&self) -> DecodeCounters {
         let s = self.decoder.stats();
         DecodeCounters {
@@ -188,46 +177,31 @@ impl<C: Connector, O: Outputs<ImuSample>> Hi226Driver<C, O> {
             unknown: s.unknown_tags,
         }
     }
+}
 
-    fn publish_health(&mut self, now: u64) {
-        let err = match (&self.last_decode_error, self.link.last_error()) {
-            (_, e) if !e.is_empty() && self.link.state() != LinkState::Streaming => e.to_string(),
-            (Some(d), _) => d.to_string(),
-            (None, e) => e.to_string(),
-        };
-        let mut h = self.health.report(
-            now,
-            self.link.state(),
-            self.link.port(),
-            &err,
-            self.seq,
-            self.drops,
-            self.time.resets(),
-            self.link.counters(),
-            self.decode_counters(),
-        );
-        crate::health::add_clock(&mut h, &self.time);
-        self.out.health(&h);
-    }
+impl<C: Connector<Transport: Transport<Item = u8>>, O: Outputs<ImuSample>> Protocol<C>
+    for Hi226<O>
+{
+    const COMPONENT: &'static str = "imu";
+    const DEVICE: &'static str = "imu";
+    const BUF_LEN: usize = 4096;
 
-    fn handle_bytes(&mut self, n: usize, t_rx_ns: u64) {
+    fn on_data(&mut self, data: &[u8], t_rx_ns: u64, link: &mut Link<C>) {
         let gravity = self.cfg.gravity_m_s2;
         let fixed_latency = self.time.config().fixed_latency_ns;
-        let Hi226Driver {
+        let Hi226 {
             decoder,
-            buf,
             time,
             seq,
             drops,
             legacy_frames,
-            link,
             last_decode_error,
             batch,
             ..
         } = self;
         batch.clear();
         let mut epoch_from = 0;
-        decoder.push(&buf[..n], |ev| match ev {
+        decoder.push(data, |ev| match ev {
             Event::Frame(frame) => {
                 let Some(mut s) = frame_to_sample(&frame, gravity) else {
                     return;
@@ -277,51 +251,39 @@ impl<C: Connector, O: Outputs<ImuSample>> Hi226Driver<C, O> {
             self.health.sample(t_rx_ns);
         }
     }
-}
 
-impl<C: Connector, O: Outputs<ImuSample>> Component for Hi226Driver<C, O> {
-    type Error = DriverError;
-
-    fn name(&self) -> &str {
-        "imu"
+    fn on_connected(&mut self) {
+        // Bytes of a frame cut by the disconnect must not join the new stream.
+        self.decoder.reset();
     }
 
-    fn start(&mut self) -> Result<(), DriverError> {
-        // The port is opened by `process` with backoff: a missing device is a state,
-        // not a start-up failure.
-        let now = self.clock.now_ns();
-        self.publish_health(now);
-        Ok(())
+    fn health_due(&self, now_ns: u64, link: &Link<C>) -> bool {
+        self.health.due(now_ns, link.state())
     }
 
-    fn process(&mut self) -> Result<Progress, DriverError> {
-        let mut buf = std::mem::take(&mut self.buf);
-        let ev = self.link.poll(&mut buf, WAIT);
-        self.buf = buf;
-        self.link.log_event(&ev, "imu");
-        let progress = match ev {
-            LinkEvent::Data { n, t_rx_ns } => {
-                self.handle_bytes(n, t_rx_ns);
-                Progress::Worked
-            }
-            LinkEvent::Connected => {
-                // Bytes of a frame cut by the disconnect must not join the new stream.
-                self.decoder.reset();
-                Progress::Worked
-            }
-            LinkEvent::Disconnected(_) | LinkEvent::Stalled => Progress::Worked,
-            LinkEvent::Idle => Progress::Idle,
-        };
-        let now = self.clock.now_ns();
-        if self.health.due(now, self.link.state()) {
-            self.publish_health(now);
-        }
-        Ok(progress)
+    fn publish_health(&mut self, now_ns: u64, link: &Link<C>) {
+        let err = health_error(
+            link,
+            self.last_decode_error
+                .as_ref()
+                .map(|e| e as &dyn std::fmt::Display),
+        );
+        let mut h = self.health.report(
+            now_ns,
+            link.state(),
+            link.port(),
+            &err,
+            self.seq,
+            self.drops,
+            self.time.resets(),
+            link.counters(),
+            self.decode_counters(),
+        );
+        crate::health::add_clock(&mut h, &self.time);
+        self.out.health(&h);
     }
 
-    fn stop(&mut self) {
-        self.link.close();
-        let now = self.clock.now_ns();
-        self.publish_health(now);
+    fn published(&self) -> u64 {
+        self.seq
     }
 }

@@ -6,6 +6,8 @@
 //! - [`camera`]: RGB-D cameras (RealSense D435 with feature `realsense`, V4L2/UVC).
 //! - [`transport`]: the transport/connector traits and the tokio-serial implementation.
 //! - [`link`]: reconnect with backoff, stall detection, link state.
+//! - [`framed`]: the one driver loop of the serial and CAN devices ([`framed::FramedDriver`]);
+//!   each device's protocol is an adapter ([`framed::Protocol`]).
 //!
 //! Drivers build the bus message structs themselves (plain data) so a sample is built
 //! once and written straight into shared memory, but they never open an iceoryx2 port:
@@ -24,11 +26,14 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+pub mod backoff;
 pub mod camera;
 pub mod counter;
+pub mod framed;
 pub mod health;
 pub mod hi226;
 pub mod link;
+pub mod scripted;
 pub mod stm32;
 pub mod stm32_can;
 pub mod stm32_session;

@@ -1,5 +1,7 @@
 //! A self-healing link to a device: opens the port, reads, notices stalls and hang-ups,
-//! and reopens with exponential backoff, so an unplugged sensor never stops the daemon.
+//! and reopens with exponential backoff ([`Backoff`]), so an unplugged sensor never stops
+//! the daemon. The same link carries bytes (serial) and frames (CAN): what it reads is
+//! its transport's [`Unit`](crate::transport::Unit).
 
 use std::io;
 use std::sync::Arc;
@@ -9,7 +11,8 @@ use serde::Deserialize;
 use viwo_bus::LinkState;
 use viwo_core::time::Clock;
 
-use crate::transport::{Connector, Transport};
+use crate::backoff::Backoff;
+use crate::transport::{Connector, ItemOf, Transport};
 
 /// Reconnect and stall settings shared by the serial drivers.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -45,16 +48,16 @@ pub struct LinkCounters {
     pub disconnects: u64,
     /// Stall episodes.
     pub stalls: u64,
-    /// Bytes read.
-    pub bytes: u64,
+    /// Units read: bytes on a serial port, frames on CAN.
+    pub units: u64,
 }
 
 /// What one [`Link::poll`] produced.
 #[derive(Debug)]
 pub enum LinkEvent {
-    /// `n` bytes were read into the buffer at host time `t_rx_ns`.
+    /// `n` units were read into the buffer at host time `t_rx_ns`.
     Data {
-        /// Number of bytes.
+        /// Number of units (bytes, frames).
         n: usize,
         /// Host time right after the read returned.
         t_rx_ns: u64,
@@ -76,8 +79,7 @@ pub struct Link<C: Connector> {
     clock: Arc<dyn Clock>,
     settings: LinkSettings,
     state: LinkState,
-    backoff_ms: u64,
-    next_attempt_ns: u64,
+    backoff: Backoff,
     last_frame_ns: u64,
     connected_at_ns: u64,
     counters: LinkCounters,
@@ -106,8 +108,7 @@ impl<C: Connector> Link<C> {
             clock,
             settings,
             state: LinkState::Starting,
-            backoff_ms: settings.reconnect_min_ms,
-            next_attempt_ns: 0,
+            backoff: Backoff::new(settings.reconnect_min_ms, settings.reconnect_max_ms),
             last_frame_ns: 0,
             connected_at_ns: 0,
             counters: LinkCounters::default(),
@@ -115,6 +116,11 @@ impl<C: Connector> Link<C> {
             failed_attempts: 0,
             warned_unavailable: false,
         }
+    }
+
+    /// The link's clock, now (host ns).
+    pub fn now_ns(&self) -> u64 {
+        self.clock.now_ns()
     }
 
     /// Logs what `ev` means for the user, the same way for every device (`device` names
@@ -183,7 +189,7 @@ impl<C: Connector> Link<C> {
     }
 
     /// Writes to the device if connected.
-    pub fn write(&mut self, data: &[u8]) -> io::Result<()> {
+    pub fn write(&mut self, data: &[ItemOf<C>]) -> io::Result<()> {
         match self.transport.as_mut() {
             Some(t) => {
                 let r = t.write_all(data);
@@ -191,7 +197,7 @@ impl<C: Connector> Link<C> {
                     && e.kind() != io::ErrorKind::TimedOut
                 {
                     let msg = format!("write failed: {e}");
-                    self.drop_transport(msg);
+                    self.drop_transport(msg, false);
                 }
                 r
             }
@@ -207,14 +213,13 @@ impl<C: Connector> Link<C> {
         self.transport.is_some()
     }
 
-    fn drop_transport(&mut self, why: String) {
+    fn drop_transport(&mut self, why: String, reopen_at_once: bool) {
         if self.transport.take().is_some() {
             self.counters.disconnects += 1;
         }
         self.last_error = why;
         self.state = LinkState::Disconnected;
-        self.backoff_ms = self.settings.reconnect_min_ms;
-        self.next_attempt_ns = self.clock.now_ns() + self.backoff_ms * NS_PER_MS;
+        self.backoff.lost(self.clock.now_ns(), reopen_at_once);
     }
 
     /// Closes the port (e.g. before shutdown).
@@ -224,11 +229,14 @@ impl<C: Connector> Link<C> {
     }
 
     /// Reads, (re)connects or waits, for at most about `wait`.
-    pub fn poll(&mut self, buf: &mut [u8], wait: Duration) -> LinkEvent {
+    pub fn poll(&mut self, buf: &mut [ItemOf<C>], wait: Duration) -> LinkEvent {
         let now = self.clock.now_ns();
         let Some(transport) = self.transport.as_mut() else {
-            if now < self.next_attempt_ns {
-                let until = self.next_attempt_ns.min(now + wait.as_nanos() as u64);
+            if !self.backoff.ready(now) {
+                let until = self
+                    .backoff
+                    .next_attempt_ns()
+                    .min(now + wait.as_nanos() as u64);
                 self.clock.sleep_until_ns(until);
                 return LinkEvent::Idle;
             }
@@ -240,7 +248,7 @@ impl<C: Connector> Link<C> {
                     self.transport = Some(t);
                     self.counters.connects += 1;
                     self.failed_attempts = 0;
-                    self.backoff_ms = self.settings.reconnect_min_ms;
+                    self.backoff.succeeded();
                     let now = self.clock.now_ns();
                     self.connected_at_ns = now;
                     self.last_frame_ns = now;
@@ -250,8 +258,7 @@ impl<C: Connector> Link<C> {
                 Err(e) => {
                     self.failed_attempts += 1;
                     self.last_error = e.to_string();
-                    self.next_attempt_ns = self.clock.now_ns() + self.backoff_ms * NS_PER_MS;
-                    self.backoff_ms = (self.backoff_ms * 2).min(self.settings.reconnect_max_ms);
+                    self.backoff.failed(self.clock.now_ns());
                     LinkEvent::Idle
                 }
             };
@@ -262,9 +269,7 @@ impl<C: Connector> Link<C> {
                 let quiet_ms = now.saturating_sub(self.last_frame_ns) / NS_PER_MS;
                 if quiet_ms >= self.settings.reopen_after_ms {
                     let msg = format!("no valid data for {quiet_ms} ms, reopening the port");
-                    self.drop_transport(msg.clone());
-                    // reopen right away
-                    self.next_attempt_ns = now;
+                    self.drop_transport(msg.clone(), true);
                     return LinkEvent::Disconnected(io::Error::new(io::ErrorKind::TimedOut, msg));
                 }
                 if quiet_ms >= self.settings.stall_timeout_ms && self.state != LinkState::Stalled {
@@ -276,7 +281,7 @@ impl<C: Connector> Link<C> {
                 LinkEvent::Idle
             }
             Ok(n) => {
-                self.counters.bytes += n as u64;
+                self.counters.units += n as u64;
                 let t_rx_ns = self.clock.now_ns();
                 // Bytes arrive but may be noise: stall detection still needs frames.
                 let quiet_ms = t_rx_ns.saturating_sub(self.last_frame_ns) / NS_PER_MS;
@@ -288,7 +293,7 @@ impl<C: Connector> Link<C> {
             }
             Err(e) => {
                 let msg = format!("read failed: {e}");
-                self.drop_transport(msg);
+                self.drop_transport(msg, false);
                 LinkEvent::Disconnected(e)
             }
         }

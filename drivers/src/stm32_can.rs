@@ -6,10 +6,10 @@
 //! [`McuSession`], the same code as the serial driver's. What differs is the transport:
 //! a `CAN_RAW` socket is a datagram stream of Linux `struct can_frame` records (16
 //! bytes each: `can_id` u32 in host order with the EFF/RTR/ERR flags, `len` u8, three
-//! reserved bytes, 8 data bytes), so [`CanTransport`] implements the same
-//! [`Transport`] trait as the serial port and hands whole records to the driver, and
-//! [`Link`] gives the CAN link the same reconnect, backoff and stall handling as a serial
-//! one. A CAN interface that goes down, or a USB CAN adapter that is unplugged, is a
+//! reserved bytes, 8 data bytes); [`CanTransport`] reads and writes those records and
+//! carries frames ([`socketcan::CanFrame`]: data, remote and error frames, embedded-can's
+//! shape), so the [`Link`] is a frame-level link with the same reconnect, backoff and
+//! stall handling as a serial one, and the framing never sees a byte. A CAN interface that goes down, or a USB CAN adapter that is unplugged, is a
 //! disconnect; when it is back the driver reopens its socket and, because the MCU's
 //! tick counters are cumulative, no distance is lost.
 //!
@@ -30,26 +30,25 @@
 //! While the controller is bus-off the link state is reported as `Disconnected` with
 //! the reason in `last_error`, until it reports a restart or frames arrive again.
 
-use std::io::{self, Read, Write};
+use std::io::{self, Read};
 use std::os::fd::{AsFd, OwnedFd};
 use std::sync::Arc;
 use std::time::Duration;
 
-use firmware_protocol::stm32::{
-    CanFrame, Heartbeat, Message, MessageError, MotorStatus, WheelCommand,
-};
+use firmware_protocol::stm32::{CanFrame, Message, MessageError};
 use socketcan::errors::Location;
 use socketcan::{CanError as BusError, EmbeddedFrame, ErrorCause, Frame, Socket, SocketOptions};
-use viwo_bus::{DeviceHealth, LinkState, WheelSample};
-use viwo_core::component::{Component, Progress};
+use viwo_bus::{LinkState, WheelSample};
 use viwo_core::time::Clock;
-use viwo_core::timesync::{ClockTranslator, TranslatorConfig};
+use viwo_core::timesync::TranslatorConfig;
 
+use crate::framed::FramedDriver;
 use crate::health::DecodeCounters;
-use crate::link::{Link, LinkEvent};
+use crate::link::Link;
+use crate::scripted::ScriptedConnector;
 use crate::stm32::Stm32Config;
-use crate::stm32_session::{McuSession, STOP_COMMAND};
-use crate::transport::{Connector, Transport};
+use crate::stm32_session::{McuFraming, Stm32};
+use crate::transport::{Connector, Transport, Unit};
 use crate::{DriverError, Outputs};
 
 /// Bytes of one Linux `struct can_frame` record.
@@ -114,9 +113,10 @@ pub fn probe_can_support() -> Result<(), CanError> {
     }
 }
 
-/// A [`Connector`] for CAN: opens [`CanTransport`]s and can say whether CAN is
-/// available at all.
-pub trait CanConnector: Connector<Transport = CanTransport> {
+/// A [`Connector`] for CAN: opens transports of CAN frames ([`CanTransport`] on a
+/// socket, a [`ScriptedConnector`]'s under test) and can say whether CAN is available
+/// at all.
+pub trait CanConnector: Connector<Transport: Transport<Item = socketcan::CanFrame>> {
     /// Checked once when the driver is created.
     ///
     /// # Errors
@@ -187,14 +187,23 @@ impl Connector for SocketCanConnector {
     }
 }
 
+/// A scripted CAN device (tests): CAN is always "available".
+impl CanConnector for ScriptedConnector<socketcan::CanFrame> {}
+
 impl CanConnector for SocketCanConnector {
     fn check_support(&self) -> Result<(), CanError> {
         probe_can_support()
     }
 }
 
-/// An open CAN socket read and written as `struct can_frame` records. Error frames of
-/// every class are received.
+impl Unit for socketcan::CanFrame {
+    fn blank() -> Self {
+        socketcan::CanFrame::from(socketcan::frame::can_frame_default())
+    }
+}
+
+/// An open CAN socket: frames in and out, read and written on the socket as `struct
+/// can_frame` records. Error frames of every class are received.
 #[derive(Debug)]
 pub struct CanTransport {
     sock: socketcan::CanSocket,
@@ -243,7 +252,9 @@ impl CanTransport {
 }
 
 impl Transport for CanTransport {
-    fn read(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize> {
+    type Item = socketcan::CanFrame;
+
+    fn read(&mut self, buf: &mut [socketcan::CanFrame], timeout: Duration) -> io::Result<usize> {
         if let Some(e) = self.pending_error.take() {
             return Err(e);
         }
@@ -251,9 +262,13 @@ impl Transport for CanTransport {
             return Ok(0);
         }
         let mut n = 0;
-        while n + RECORD_LEN <= buf.len() {
-            match self.sock.read(&mut buf[n..n + RECORD_LEN]) {
-                Ok(RECORD_LEN) => n += RECORD_LEN,
+        let mut rec = [0u8; RECORD_LEN];
+        while n < buf.len() {
+            match self.sock.read(&mut rec) {
+                Ok(RECORD_LEN) => {
+                    buf[n] = decode_record(&rec);
+                    n += 1;
+                }
                 Ok(0) if n == 0 => {
                     return Err(io::Error::new(
                         io::ErrorKind::UnexpectedEof,
@@ -274,9 +289,10 @@ impl Transport for CanTransport {
         Ok(n)
     }
 
-    fn write_all(&mut self, data: &[u8]) -> io::Result<()> {
-        for rec in data.chunks(RECORD_LEN) {
-            match self.sock.write(rec) {
+    fn write_all(&mut self, data: &[socketcan::CanFrame]) -> io::Result<()> {
+        for frame in data {
+            // (the frame's own `struct can_frame`, written as one datagram)
+            match self.sock.write_frame(frame) {
                 Ok(_) => {}
                 // A full transmit queue (no ACK on the bus, heavy load) loses this frame
                 // but not the link: report it as a timeout, which the link keeps open on.
@@ -305,6 +321,11 @@ pub fn encode_record(frame: &CanFrame) -> [u8; RECORD_LEN] {
     let n = usize::from(len);
     rec[8..8 + n].copy_from_slice(&frame.data[..n]);
     rec
+}
+
+/// The socketcan frame of a catalog frame (a classic data frame, 11-bit id).
+pub fn to_socketcan(frame: &CanFrame) -> socketcan::CanFrame {
+    decode_record(&encode_record(frame))
 }
 
 /// The frame a `struct can_frame` record holds (data, remote or error frame).
@@ -347,32 +368,21 @@ pub struct CanCounters {
     pub other_errors: u64,
 }
 
-/// The STM32 driver over a CAN transport.
-pub struct Stm32CanDriver<C: CanConnector, O: Outputs<WheelSample>> {
-    link: Link<C>,
-    clock: Arc<dyn Clock>,
-    mcu: McuSession,
-    out: O,
-    buf: Vec<u8>,
+/// The STM32 driver over a CAN transport: the framed-device loop with the STM32
+/// protocol on CAN frames.
+pub type Stm32CanDriver<C, O> = FramedDriver<C, Stm32<CanFraming, O>>;
+
+/// One STM32 message per classic CAN frame; error frames counted by cause, bus-off
+/// tracked.
+#[derive(Debug)]
+pub struct CanFraming {
+    interface: String,
     counters: CanCounters,
     /// Error frames that were not CRC errors, plus malformed frames.
     framing_errors: u64,
     bus_off: bool,
     last_error: Option<String>,
-    commands_sent: u64,
 }
-
-impl<C: CanConnector, O: Outputs<WheelSample>> std::fmt::Debug for Stm32CanDriver<C, O> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Stm32CanDriver")
-            .field("interface", &self.link.port())
-            .field("seq", &self.mcu.published())
-            .field("counters", &self.counters)
-            .finish()
-    }
-}
-
-const WAIT: Duration = Duration::from_millis(20);
 
 /// The clock translator for the MCU's µs timer when its frames come over CAN.
 pub fn can_translator(cfg: &Stm32Config) -> TranslatorConfig {
@@ -383,7 +393,11 @@ pub fn can_translator(cfg: &Stm32Config) -> TranslatorConfig {
     }
 }
 
-impl<C: CanConnector, O: Outputs<WheelSample>> Stm32CanDriver<C, O> {
+impl<C, O> FramedDriver<C, Stm32<CanFraming, O>>
+where
+    C: CanConnector,
+    O: Outputs<WheelSample>,
+{
     /// A driver reading through `connector` (the CAN interface is `connector.port()`),
     /// publishing to `out`.
     ///
@@ -398,159 +412,50 @@ impl<C: CanConnector, O: Outputs<WheelSample>> Stm32CanDriver<C, O> {
         out: O,
     ) -> Result<Self, CanError> {
         connector.check_support()?;
-        let now = clock.now_ns();
-        let mcu = McuSession::new(can_translator(&cfg), cfg.time_ping_hz, now)?;
-        Ok(Stm32CanDriver {
-            link: Link::new(connector, clock.clone(), cfg.link),
-            clock,
-            mcu,
-            out,
-            buf: vec![0u8; 64 * RECORD_LEN],
+        let framing = CanFraming {
+            interface: connector.port().to_string(),
             counters: CanCounters::default(),
             framing_errors: 0,
             bus_off: false,
             last_error: None,
-            commands_sent: 0,
-        })
+        };
+        Ok(Self::with_framing(
+            framing,
+            can_translator(&cfg),
+            cfg.time_ping_hz,
+            cfg.link,
+            connector,
+            clock,
+            out,
+        )?)
     }
 
     /// The CAN-level counters.
     pub fn can_counters(&self) -> CanCounters {
-        self.counters
+        self.proto.framing.counters
     }
 
     /// Whether the controller reported bus-off and has not recovered yet.
     pub fn is_bus_off(&self) -> bool {
-        self.bus_off
-    }
-
-    /// TimePong answers received (two-way clock samples).
-    pub fn pongs(&self) -> u64 {
-        self.mcu.pongs()
-    }
-
-    /// The MCU clock translator.
-    pub fn clock_translator(&self) -> &ClockTranslator {
-        self.mcu.clock_translator()
-    }
-
-    /// The last Heartbeat.
-    pub fn heartbeat(&self) -> Option<Heartbeat> {
-        self.mcu.heartbeat()
-    }
-
-    /// Heartbeats received.
-    pub fn heartbeats(&self) -> u64 {
-        self.mcu.heartbeats()
-    }
-
-    /// The last MotorStatus.
-    pub fn motor_status(&self) -> Option<MotorStatus> {
-        self.mcu.motor_status()
-    }
-
-    /// The outputs.
-    pub fn outputs(&self) -> &O {
-        &self.out
-    }
-
-    /// The outputs, mutably (e.g. to drain collected samples).
-    pub fn outputs_mut(&mut self) -> &mut O {
-        &mut self.out
+        self.proto.framing.bus_off
     }
 
     /// The link state as reported (bus-off counts as disconnected).
     pub fn state(&self) -> LinkState {
-        if self.bus_off {
-            LinkState::Disconnected
-        } else {
-            self.link.state()
-        }
+        self.proto.framing.state(self.link.state())
     }
+}
 
-    /// WheelCommands written.
-    pub fn commands_sent(&self) -> u64 {
-        self.commands_sent
-    }
-
-    /// Sends a wheel command (the MCU stops the wheels when its TTL runs out).
-    ///
-    /// # Errors
-    ///
-    /// [`DriverError::Io`] when the interface is down or the frame cannot be queued.
-    pub fn send_command(&mut self, cmd: &WheelCommand) -> Result<(), DriverError> {
-        self.send(&Message::WheelCommand(*cmd))?;
-        self.commands_sent += 1;
-        Ok(())
-    }
-
-    /// Sends any host → MCU message as one CAN frame.
-    ///
-    /// # Errors
-    ///
-    /// [`DriverError::Io`] when the interface is down or the frame cannot be queued.
-    pub fn send(&mut self, msg: &Message) -> Result<(), DriverError> {
-        let rec = encode_record(&msg.to_can());
-        self.link.write(&rec).map_err(|source| DriverError::Io {
-            port: self.link.port().to_string(),
-            what: "sending a CAN frame to the MCU",
-            source,
-        })
-    }
-
-    fn maybe_ping(&mut self, now: u64) {
-        let t = self.clock.now_ns();
-        if let Some(ping) = self.mcu.ping_due(now, self.link.is_connected(), t)
-            && let Err(e) = self.send(&ping)
-        {
-            tracing::debug!(error = %e, "time ping not sent");
-        }
-    }
-
-    fn decode_counters(&self) -> DecodeCounters {
-        DecodeCounters {
-            frames: self.counters.frames,
-            crc_errors: self.counters.crc,
-            framing_errors: self.framing_errors,
-            resyncs: self.counters.bus_off,
-            bytes_skipped: 0,
-            unknown: self.counters.unknown,
-        }
-    }
-
-    fn publish_health(&mut self, now: u64) {
-        let state = self.state();
-        let link_err = self.link.last_error();
-        let err = match &self.last_error {
-            _ if !link_err.is_empty() && self.link.state() != LinkState::Streaming => {
-                link_err.to_string()
-            }
-            Some(e) => e.clone(),
-            None => link_err.to_string(),
-        };
-        let dec = self.decode_counters();
-        let h: DeviceHealth = self.mcu.report(
-            now,
-            state,
-            self.link.port(),
-            &err,
-            self.link.counters(),
-            dec,
-            self.commands_sent,
-        );
-        self.out.health(&h);
-    }
-
-    fn on_data_frame(&mut self, id: u16, data: &[u8], t_rx_ns: u64) {
+impl CanFraming {
+    fn on_data_frame(&mut self, id: u16, data: &[u8], message: &mut impl FnMut(&Message)) {
         match Message::from_can(id, data) {
             Ok(m) => {
                 self.counters.frames += 1;
-                self.mcu.handle(&m, t_rx_ns, &mut self.out);
-                self.link.frame_received(t_rx_ns);
+                message(&m);
                 if self.bus_off {
                     self.bus_off = false;
                     tracing::info!(
-                        interface = self.link.port(),
+                        interface = self.interface.as_str(),
                         "CAN frames again after bus-off"
                     );
                 }
@@ -582,7 +487,10 @@ impl<C: CanConnector, O: Outputs<WheelSample>> Stm32CanDriver<C, O> {
                 ErrorCause::BusOff => {
                     c.bus_off += 1;
                     if !self.bus_off {
-                        tracing::warn!(interface = self.link.port(), "CAN controller is bus-off");
+                        tracing::warn!(
+                            interface = self.interface.as_str(),
+                            "CAN controller is bus-off"
+                        );
                     }
                     self.bus_off = true;
                 }
@@ -590,7 +498,7 @@ impl<C: CanConnector, O: Outputs<WheelSample>> Stm32CanDriver<C, O> {
                     c.restarts += 1;
                     if self.bus_off {
                         tracing::info!(
-                            interface = self.link.port(),
+                            interface = self.interface.as_str(),
                             "CAN controller restarted after bus-off"
                         );
                     }
@@ -606,30 +514,31 @@ impl<C: CanConnector, O: Outputs<WheelSample>> Stm32CanDriver<C, O> {
         }
         let n = c.error_frames;
         if n == 1 || n.is_power_of_two() {
-            tracing::warn!(interface = self.link.port(), count = n, error = %err, "CAN error frame");
+            tracing::warn!(interface = self.interface.as_str(), count = n, error = %err, "CAN error frame");
         }
         self.last_error = Some(if self.bus_off {
             format!(
                 "CAN bus-off ({err}); the controller must restart (ip link set {} type can \
                  restart-ms 100)",
-                self.link.port()
+                self.interface.as_str()
             )
         } else {
             format!("CAN error frame: {err}")
         });
     }
+}
 
-    fn handle_records(&mut self, n: usize, t_rx_ns: u64) {
-        let buf = std::mem::take(&mut self.buf);
-        let mut recs = buf[..n].chunks_exact(RECORD_LEN);
-        for rec in &mut recs {
-            let Ok(rec) = <&[u8; RECORD_LEN]>::try_from(rec) else {
-                continue;
-            };
-            match decode_record(rec) {
+impl McuFraming for CanFraming {
+    type Item = socketcan::CanFrame;
+    const DEVICE: &'static str = "stm32 CAN";
+    const BUF_LEN: usize = 64;
+
+    fn decode(&mut self, data: &[socketcan::CanFrame], mut message: impl FnMut(&Message)) {
+        for frame in data {
+            match frame {
                 socketcan::CanFrame::Data(d) if !d.is_extended() => {
                     let id = (d.raw_id() & 0x7FF) as u16;
-                    self.on_data_frame(id, d.data(), t_rx_ns);
+                    self.on_data_frame(id, d.data(), &mut message);
                 }
                 socketcan::CanFrame::Data(_) | socketcan::CanFrame::Remote(_) => {
                     self.counters.unknown += 1;
@@ -637,65 +546,44 @@ impl<C: CanConnector, O: Outputs<WheelSample>> Stm32CanDriver<C, O> {
                 socketcan::CanFrame::Error(e) => self.on_error_frame(&e.into_error()),
             }
         }
-        if !recs.remainder().is_empty() {
-            self.counters.malformed += 1;
-            self.framing_errors += 1;
+    }
+
+    fn write<C: Connector<Transport: Transport<Item = socketcan::CanFrame>>>(
+        &self,
+        msg: &Message,
+        link: &mut Link<C>,
+    ) -> Result<(), DriverError> {
+        link.write(&[to_socketcan(&msg.to_can())])
+            .map_err(|source| DriverError::Io {
+                port: link.port().to_string(),
+                what: "sending a CAN frame to the MCU",
+                source,
+            })
+    }
+
+    fn state(&self, link: LinkState) -> LinkState {
+        if self.bus_off {
+            LinkState::Disconnected
+        } else {
+            link
         }
-        self.buf = buf;
-    }
-}
-
-impl<C: CanConnector, O: Outputs<WheelSample>> crate::stm32_session::WheelCommandSink
-    for Stm32CanDriver<C, O>
-{
-    fn send_wheel_command(&mut self, cmd: &WheelCommand) -> Result<(), DriverError> {
-        self.send_command(cmd)
-    }
-}
-
-impl<C: CanConnector, O: Outputs<WheelSample>> Component for Stm32CanDriver<C, O> {
-    type Error = DriverError;
-
-    fn name(&self) -> &str {
-        "wheel"
     }
 
-    fn start(&mut self) -> Result<(), DriverError> {
-        let now = self.clock.now_ns();
-        self.publish_health(now);
-        Ok(())
+    fn last_error(&self) -> Option<&dyn std::fmt::Display> {
+        self.last_error
+            .as_ref()
+            .map(|e| e as &dyn std::fmt::Display)
     }
 
-    fn process(&mut self) -> Result<Progress, DriverError> {
-        let mut buf = std::mem::take(&mut self.buf);
-        let ev = self.link.poll(&mut buf, WAIT);
-        self.buf = buf;
-        self.link.log_event(&ev, "stm32 CAN");
-        let progress = match ev {
-            LinkEvent::Data { n, t_rx_ns } => {
-                self.handle_records(n, t_rx_ns);
-                Progress::Worked
-            }
-            LinkEvent::Connected | LinkEvent::Disconnected(_) | LinkEvent::Stalled => {
-                Progress::Worked
-            }
-            LinkEvent::Idle => Progress::Idle,
-        };
-        let now = self.clock.now_ns();
-        self.maybe_ping(now);
-        if self.mcu.health_due(now, self.state()) {
-            self.publish_health(now);
+    fn counters(&self) -> DecodeCounters {
+        DecodeCounters {
+            frames: self.counters.frames,
+            crc_errors: self.counters.crc,
+            framing_errors: self.framing_errors,
+            resyncs: self.counters.bus_off,
+            bytes_skipped: 0,
+            unknown: self.counters.unknown,
         }
-        Ok(progress)
-    }
-
-    fn stop(&mut self) {
-        if self.commands_sent > 0 && self.link.is_connected() {
-            let _ = self.send_command(&STOP_COMMAND);
-        }
-        self.link.close();
-        let now = self.clock.now_ns();
-        self.publish_health(now);
     }
 }
 

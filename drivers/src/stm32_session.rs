@@ -7,14 +7,23 @@
 //! EncoderSample → [`WheelSample`] stamped by the clock translator with the 16-bit tick
 //! counters unwrapped (lost frames lose no distance), Heartbeat and MotorStatus kept for
 //! health, TimePing/TimePong two-way clock samples, and the health report.
+//!
+//! [`Stm32`] is the wheel controller's protocol adapter for the framed-device driver
+//! ([`crate::framed::FramedDriver`]); a transport is an [`McuFraming`] (decode, encode,
+//! its counters and errors).
+
+use std::sync::Arc;
 
 use firmware_protocol::stm32::{Heartbeat, Message, MotorStatus, TimePing, WheelCommand};
 use viwo_bus::{DeviceHealth, DeviceKind, LinkState, WheelCommandMsg, WheelSample};
+use viwo_core::time::Clock;
 use viwo_core::timesync::{ClockTranslator, TranslatorConfig};
 
 use crate::counter::TickUnwrapper;
+use crate::framed::{FramedDriver, Protocol, health_error};
 use crate::health::{DecodeCounters, HealthTracker};
-use crate::link::LinkCounters;
+use crate::link::{Link, LinkCounters, LinkSettings};
+use crate::transport::{Connector, Transport, Unit};
 use crate::{DriverError, Outputs};
 
 /// Outstanding TimePings: host send time by sequence number (small ring, no allocation).
@@ -479,6 +488,247 @@ pub const STOP_COMMAND: WheelCommand = WheelCommand {
     seq: 0,
     flags: 0,
 };
+
+/// How STM32 messages travel: COBS frames on a byte stream
+/// ([`crate::stm32::SerialFraming`]) or one CAN frame each
+/// ([`crate::stm32_can::CanFraming`]). Everything else the driver does is [`Stm32`]'s.
+pub trait McuFraming {
+    /// The device as log lines name it.
+    const DEVICE: &'static str;
+    /// What the link carries: bytes (serial) or frames (CAN).
+    type Item: Unit;
+    /// Size of the read buffer, in items.
+    const BUF_LEN: usize;
+
+    /// Decodes `data` (one read), calling `message` for every valid message in order and
+    /// counting everything else.
+    fn decode(&mut self, data: &[Self::Item], message: impl FnMut(&Message));
+
+    /// The link reconnected: a new stream starts (drop a partial frame).
+    fn reset(&mut self) {}
+
+    /// Writes `msg` to the MCU.
+    ///
+    /// # Errors
+    ///
+    /// [`DriverError::Io`] when it cannot be encoded or written.
+    fn write<C: Connector<Transport: Transport<Item = Self::Item>>>(
+        &self,
+        msg: &Message,
+        link: &mut Link<C>,
+    ) -> Result<(), DriverError>;
+
+    /// The state health reports, from the link's (a CAN bus-off counts as disconnected).
+    fn state(&self, link: LinkState) -> LinkState {
+        link
+    }
+
+    /// The last decoding or bus error, for health.
+    fn last_error(&self) -> Option<&dyn std::fmt::Display>;
+
+    /// The decode counters for health.
+    fn counters(&self) -> DecodeCounters;
+}
+
+/// The STM32 protocol over framing `F`: messages into [`McuSession::handle`], TimePings
+/// at `time_ping_hz`, wheel commands out, a stop command at shutdown.
+pub struct Stm32<F, O> {
+    pub(crate) framing: F,
+    mcu: McuSession,
+    out: O,
+    clock: Arc<dyn Clock>,
+    commands_sent: u64,
+}
+
+impl<F: McuFraming, O: Outputs<WheelSample>> Stm32<F, O> {
+    /// The protocol for `framing`, publishing to `out`, with the clock translator and
+    /// ping rate of `cfg` (`translator`: the framing's fixed latency).
+    pub(crate) fn new(
+        framing: F,
+        translator: TranslatorConfig,
+        time_ping_hz: f64,
+        clock: Arc<dyn Clock>,
+        out: O,
+    ) -> Result<Self, DriverError> {
+        let mcu = McuSession::new(translator, time_ping_hz, clock.now_ns())?;
+        Ok(Stm32 {
+            framing,
+            mcu,
+            out,
+            clock,
+            commands_sent: 0,
+        })
+    }
+
+    fn send_command<C: Connector<Transport: Transport<Item = F::Item>>>(
+        &mut self,
+        link: &mut Link<C>,
+        cmd: &WheelCommand,
+    ) -> Result<(), DriverError> {
+        self.framing.write(&Message::WheelCommand(*cmd), link)?;
+        self.commands_sent += 1;
+        Ok(())
+    }
+}
+
+impl<C, F, O> Protocol<C> for Stm32<F, O>
+where
+    C: Connector<Transport: Transport<Item = F::Item>>,
+    F: McuFraming,
+    O: Outputs<WheelSample>,
+{
+    const COMPONENT: &'static str = "wheel";
+    const DEVICE: &'static str = F::DEVICE;
+    const BUF_LEN: usize = F::BUF_LEN;
+
+    fn on_data(&mut self, data: &[F::Item], t_rx_ns: u64, link: &mut Link<C>) {
+        let Stm32 {
+            framing, mcu, out, ..
+        } = self;
+        framing.decode(data, |m| {
+            mcu.handle(m, t_rx_ns, out);
+            link.frame_received(t_rx_ns);
+        });
+    }
+
+    fn on_connected(&mut self) {
+        self.framing.reset();
+    }
+
+    fn tick(&mut self, now_ns: u64, link: &mut Link<C>) {
+        let t = self.clock.now_ns();
+        if let Some(ping) = self.mcu.ping_due(now_ns, link.is_connected(), t)
+            && let Err(e) = self.framing.write(&ping, link)
+        {
+            tracing::debug!(error = %e, "time ping not sent");
+        }
+    }
+
+    fn health_due(&self, now_ns: u64, link: &Link<C>) -> bool {
+        self.mcu
+            .health_due(now_ns, self.framing.state(link.state()))
+    }
+
+    fn publish_health(&mut self, now_ns: u64, link: &Link<C>) {
+        let err = health_error(link, self.framing.last_error());
+        let h: DeviceHealth = self.mcu.report(
+            now_ns,
+            self.framing.state(link.state()),
+            link.port(),
+            &err,
+            link.counters(),
+            self.framing.counters(),
+            self.commands_sent,
+        );
+        self.out.health(&h);
+    }
+
+    fn before_close(&mut self, link: &mut Link<C>) {
+        // Stop the wheels explicitly rather than waiting for the TTL.
+        if self.commands_sent > 0 && link.is_connected() {
+            let _ = self.send_command(link, &STOP_COMMAND);
+        }
+    }
+
+    fn published(&self) -> u64 {
+        self.mcu.published()
+    }
+}
+
+impl<C, F, O> FramedDriver<C, Stm32<F, O>>
+where
+    C: Connector<Transport: Transport<Item = F::Item>>,
+    F: McuFraming,
+    O: Outputs<WheelSample>,
+{
+    /// The driver for `framing` over `connector` with `link` settings, publishing to
+    /// `out` (`translator`: the framing's fixed latency; `time_ping_hz`: the TimePing
+    /// rate).
+    pub(crate) fn with_framing(
+        framing: F,
+        translator: TranslatorConfig,
+        time_ping_hz: f64,
+        link: LinkSettings,
+        connector: C,
+        clock: Arc<dyn Clock>,
+        out: O,
+    ) -> Result<Self, DriverError> {
+        let proto = Stm32::new(framing, translator, time_ping_hz, clock.clone(), out)?;
+        Ok(FramedDriver::from_parts(
+            Link::new(connector, clock, link),
+            proto,
+        ))
+    }
+
+    /// TimePong answers received (two-way clock samples).
+    pub fn pongs(&self) -> u64 {
+        self.proto.mcu.pongs()
+    }
+
+    /// The MCU clock translator (offset, skew, latency estimates).
+    pub fn clock_translator(&self) -> &ClockTranslator {
+        self.proto.mcu.clock_translator()
+    }
+
+    /// The last Heartbeat.
+    pub fn heartbeat(&self) -> Option<Heartbeat> {
+        self.proto.mcu.heartbeat()
+    }
+
+    /// Heartbeats received.
+    pub fn heartbeats(&self) -> u64 {
+        self.proto.mcu.heartbeats()
+    }
+
+    /// The last MotorStatus.
+    pub fn motor_status(&self) -> Option<MotorStatus> {
+        self.proto.mcu.motor_status()
+    }
+
+    /// The outputs.
+    pub fn outputs(&self) -> &O {
+        &self.proto.out
+    }
+
+    /// The outputs, mutably (e.g. to drain collected samples).
+    pub fn outputs_mut(&mut self) -> &mut O {
+        &mut self.proto.out
+    }
+
+    /// WheelCommands written.
+    pub fn commands_sent(&self) -> u64 {
+        self.proto.commands_sent
+    }
+
+    /// Sends a wheel command (the MCU stops the wheels when its TTL runs out).
+    ///
+    /// # Errors
+    ///
+    /// [`DriverError::Io`] when the link is down or the write fails.
+    pub fn send_command(&mut self, cmd: &WheelCommand) -> Result<(), DriverError> {
+        self.proto.send_command(&mut self.link, cmd)
+    }
+
+    /// Sends any host → MCU message.
+    ///
+    /// # Errors
+    ///
+    /// [`DriverError::Io`] when the link is down or the write fails.
+    pub fn send(&mut self, msg: &Message) -> Result<(), DriverError> {
+        self.proto.framing.write(msg, &mut self.link)
+    }
+}
+
+impl<C, F, O> WheelCommandSink for FramedDriver<C, Stm32<F, O>>
+where
+    C: Connector<Transport: Transport<Item = F::Item>>,
+    F: McuFraming,
+    O: Outputs<WheelSample>,
+{
+    fn send_wheel_command(&mut self, cmd: &WheelCommand) -> Result<(), DriverError> {
+        self.send_command(cmd)
+    }
+}
 
 #[cfg(test)]
 mod tests {

@@ -1,8 +1,10 @@
-//! The transport a serial driver reads from, and the connector that (re)opens it.
+//! The transport a device driver reads from, and the connector that (re)opens it.
 //!
 //! Drivers are generic over these traits: on the robot the transport is a tokio-serial
-//! port on `/dev/viwo/imu`; under test it is the same tokio-serial port opened on a pty
-//! that a simulated device writes to; unit tests may use an in-memory transport.
+//! port on `/dev/viwo/imu` (its [`Unit`] a byte) or a SocketCAN socket (its unit a CAN
+//! frame, [`crate::stm32_can::CanTransport`]); under test it is the same tokio-serial port
+//! opened on a pty that a simulated device writes to, or a
+//! [`crate::scripted::ScriptedConnector`] that plays a script on a simulated clock.
 
 use std::io;
 use std::sync::Arc;
@@ -10,16 +12,35 @@ use std::time::Duration;
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
-/// A bidirectional byte stream to a device.
+/// What a transport carries: a byte on a serial port, a frame on a CAN bus (the frame
+/// type is embedded-can's shape: id, data, remote and error frames).
+pub trait Unit: Copy + Send + 'static {
+    /// A value to fill a read buffer with before the first read.
+    fn blank() -> Self;
+}
+
+impl Unit for u8 {
+    fn blank() -> u8 {
+        0
+    }
+}
+
+/// A bidirectional stream of [`Unit`]s to a device.
 pub trait Transport: Send {
-    /// Reads available bytes into `buf`, waiting at most `timeout` for the first one.
-    /// `Ok(0)` means the timeout passed without data; an error means the link is gone
-    /// (unplugged, hang-up) and must be reopened.
-    fn read(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize>;
+    /// What one element of a read or write is.
+    type Item: Unit;
+
+    /// Reads what is available into `buf`, waiting at most `timeout` for the first
+    /// item. `Ok(0)` means the timeout passed without data; an error means the link is
+    /// gone (unplugged, hang-up) and must be reopened.
+    fn read(&mut self, buf: &mut [Self::Item], timeout: Duration) -> io::Result<usize>;
 
     /// Writes all of `data`.
-    fn write_all(&mut self, data: &[u8]) -> io::Result<()>;
+    fn write_all(&mut self, data: &[Self::Item]) -> io::Result<()>;
 }
+
+/// The unit of a connector's transport.
+pub type ItemOf<C> = <<C as Connector>::Transport as Transport>::Item;
 
 /// Opens a [`Transport`], again after every disconnect.
 pub trait Connector: Send {
@@ -116,6 +137,8 @@ impl std::fmt::Debug for SerialTransport {
 }
 
 impl Transport for SerialTransport {
+    type Item = u8;
+
     fn read(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize> {
         let port = &mut self.port;
         self.rt.block_on(async {

@@ -4,7 +4,7 @@
 use viwo_bus::{ImuSample, VisualPoseMsg, WheelCommandMsg, WheelSample};
 use viwo_drivers::stm32_session::{CommandArbiter, CommandLimits, command_for_mcu};
 use viwo_fusion::{Fusion, Mode};
-use viwod::fusion_thread::{imu_input, odometry_msg, visual_input, wheel_input};
+use viwod::convert::{imu_input, odometry_msg, visual_input, wheel_input};
 
 use crate::Depth;
 use crate::input::Input;

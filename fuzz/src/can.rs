@@ -4,10 +4,12 @@
 use std::io;
 use std::os::fd::OwnedFd;
 use std::os::unix::net::UnixDatagram;
+use std::sync::Arc;
 
 use firmware_protocol::stm32::{DATA_LEN, Message};
 use socketcan::{EmbeddedFrame, Frame};
 use viwo_core::component::Component;
+use viwo_core::time::SimClock;
 use viwo_drivers::Collect;
 use viwo_drivers::stm32::Stm32Config;
 use viwo_drivers::stm32_can::{
@@ -16,7 +18,6 @@ use viwo_drivers::stm32_can::{
 use viwo_drivers::transport::Connector;
 
 use crate::Depth;
-use crate::input::FuzzClock;
 
 /// Hands the driver one end of a Unix datagram pair: a point-to-point "bus" that carries
 /// one `struct can_frame` per datagram, as a `CAN_RAW` socket does, without kernel CAN.
@@ -124,14 +125,14 @@ pub fn can_frames_depth(data: &[u8]) -> Depth {
     if sim.set_nonblocking(true).is_err() {
         return depth;
     }
-    let clock = FuzzClock::new(1_000_000_000);
+    let clock = SimClock::stepping(1_000_000_000);
     let conn = PairConnector {
         fd: Some(OwnedFd::from(host)),
     };
     let Ok(mut drv) = Stm32CanDriver::new(
         Stm32Config::default(),
         conn,
-        clock.clone(),
+        Arc::new(clock.clone()),
         Collect::default(),
     ) else {
         return depth;
@@ -147,7 +148,7 @@ pub fn can_frames_depth(data: &[u8]) -> Depth {
     let mut dt_ms = 0u64;
     let mut scratch = [0u8; 128];
     let mut flush = |batch: &mut Vec<Vec<u8>>, dt_ms: u64| {
-        clock.advance(dt_ms * 1_000_000);
+        clock.advance_ns(dt_ms * 1_000_000);
         let mut sent = 0;
         for d in batch.drain(..) {
             if sim.send(&d).is_ok() {

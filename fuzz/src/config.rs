@@ -2,15 +2,17 @@
 //! that passed.
 
 use std::path::Path;
+use std::sync::Arc;
 
 use firmware_protocol::hi226::ImuSol;
 use firmware_protocol::stm32::{EncoderSample, Message, serial};
 use viwo_bus::WheelCommandMsg;
 use viwo_core::component::Component;
-use viwo_core::time::Clock;
+use viwo_core::time::{Clock, SimClock};
 use viwo_core::timesync::ClockTranslator;
 use viwo_drivers::Collect;
 use viwo_drivers::hi226::Hi226Driver;
+use viwo_drivers::scripted::{ScriptedConnector, Step};
 use viwo_drivers::stm32::Stm32Driver;
 use viwo_drivers::stm32_can::can_translator;
 use viwo_drivers::stm32_session::{CommandArbiter, McuSession};
@@ -19,11 +21,11 @@ use viwo_record::log::RateGate;
 use viwo_slam::Slam;
 use viwod::{Config, Mode};
 
-use crate::input::{FuzzClock, Input, MemConnector, Read};
+use crate::input::Input;
 use crate::{Depth, frames};
 
 /// Ten IMUSOL frames at 200 Hz: what the Hi226 driver reads with this configuration.
-fn hi226_stream() -> Vec<Read> {
+fn hi226_stream() -> Vec<Step<u8>> {
     (0..10u32)
         .map(|i| {
             let sol = ImuSol {
@@ -34,16 +36,16 @@ fn hi226_stream() -> Vec<Read> {
             };
             let mut buf = [0u8; firmware_protocol::hi226::IMUSOL_FRAME_LEN];
             let n = sol.encode_frame(&mut buf).unwrap_or(0);
-            Read::Bytes {
+            Step::Data {
                 dt_ns: 5_000_000,
-                bytes: buf[..n].to_vec(),
+                items: buf[..n].to_vec(),
             }
         })
         .collect()
 }
 
 /// Ten encoder samples at 100 Hz.
-fn stm32_stream() -> Vec<Read> {
+fn stm32_stream() -> Vec<Step<u8>> {
     (0..10u32)
         .map(|i| {
             let m = Message::EncoderSample(EncoderSample {
@@ -53,9 +55,9 @@ fn stm32_stream() -> Vec<Read> {
             });
             let mut buf = [0u8; serial::MAX_ENCODED_LEN];
             let n = serial::encode(&m, &mut buf).unwrap_or(0);
-            Read::Bytes {
+            Step::Data {
                 dt_ns: 10_000_000,
-                bytes: buf[..n].to_vec(),
+                items: buf[..n].to_vec(),
             }
         })
         .collect()
@@ -77,10 +79,11 @@ fn run<D: Component>(drv: &mut D) {
 /// command limits, the filter, the TF tree, the log's rate gates and the SLAM (its map
 /// file and vocabulary paths left out: the input names arbitrary paths).
 fn build(cfg: &Config, mode: Mode, depth: &mut Depth) {
-    let clock = FuzzClock::new(1_000_000_000);
+    let sim = SimClock::stepping(1_000_000_000);
+    let clock: Arc<dyn Clock> = Arc::new(sim.clone());
     if let Ok(mut drv) = Hi226Driver::new(
         cfg.imu.clone(),
-        MemConnector::new(hi226_stream(), clock.clone()),
+        ScriptedConnector::new("fuzz", sim.clone(), hi226_stream()),
         clock.clone(),
         Collect::default(),
     ) {
@@ -89,7 +92,7 @@ fn build(cfg: &Config, mode: Mode, depth: &mut Depth) {
     }
     if let Ok(mut drv) = Stm32Driver::new(
         cfg.stm32.clone(),
-        MemConnector::new(stm32_stream(), clock.clone()),
+        ScriptedConnector::new("fuzz", sim.clone(), stm32_stream()),
         clock.clone(),
         Collect::default(),
     ) {

@@ -197,7 +197,7 @@ pub fn slam_frames_depth(data: &[u8]) -> Depth {
     let mut depth = Depth::default();
     let mut input = Input::new(data);
     let info = raw_camera_info(&mut input);
-    let from_info = viwod::slam_thread::intrinsics_of(&info).ok();
+    let from_info = viwod::convert::intrinsics_of(&info).ok();
     if let Some(k) = &from_info {
         depth.add("camera_info_usable", 1);
         assert!(
@@ -272,7 +272,7 @@ pub fn run_frames(slam: &mut Slam, k: &Intrinsics, input: &mut Input<'_>) -> u64
             // As `SlamThread::drain_odom`: in time order, a bounded history.
             let t = o.t_host_ns as i64;
             if odom_buf.back().is_none_or(|(tb, _)| *tb < t) {
-                odom_buf.push_back((t, viwod::slam_thread::odom_guess(&o)));
+                odom_buf.push_back((t, viwod::convert::odom_guess(&o)));
                 if odom_buf.len() > 64 {
                     odom_buf.pop_front();
                 }

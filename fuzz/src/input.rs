@@ -1,14 +1,12 @@
 //! Reading a fuzz input as a script, and the deterministic helpers the targets share: a
-//! seeded PRNG, a clock that only moves when told to, an in-memory serial transport.
+//! seeded PRNG and the script of a serial link. The drivers read their scripts through
+//! [`viwo_drivers::scripted::ScriptedConnector`] on a stepping
+//! [`viwo_core::time::SimClock`] (a driver's sleep jumps to its deadline, so nothing
+//! ever blocks).
 
-use std::collections::VecDeque;
 use std::io;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::Duration;
 
-use viwo_core::time::Clock;
-use viwo_drivers::transport::{Connector, Transport};
+use viwo_drivers::scripted::Step;
 
 /// Reads values from the front of a fuzz input. Past its end every read gives zeros, so
 /// any byte string is a complete script (libFuzzer's mutations never make it invalid).
@@ -138,153 +136,6 @@ impl Rng {
     }
 }
 
-/// A clock that moves only when the target advances it, or when a driver sleeps on it
-/// (the sleep jumps to the deadline, so nothing ever blocks).
-#[derive(Debug, Default)]
-pub struct FuzzClock {
-    now_ns: AtomicU64,
-}
-
-impl FuzzClock {
-    /// A clock at `t0_ns`.
-    pub fn new(t0_ns: u64) -> Arc<FuzzClock> {
-        Arc::new(FuzzClock {
-            now_ns: AtomicU64::new(t0_ns),
-        })
-    }
-
-    /// Moves the clock forward by `dt_ns` (saturating).
-    pub fn advance(&self, dt_ns: u64) {
-        let now = self.now_ns.load(Ordering::SeqCst);
-        self.now_ns
-            .store(now.saturating_add(dt_ns), Ordering::SeqCst);
-    }
-}
-
-impl Clock for FuzzClock {
-    fn now_ns(&self) -> u64 {
-        self.now_ns.load(Ordering::SeqCst)
-    }
-
-    fn sleep_until_ns(&self, t_ns: u64) {
-        self.now_ns.fetch_max(t_ns, Ordering::SeqCst);
-    }
-}
-
-/// One step of a scripted serial link.
-#[derive(Debug, Clone)]
-pub enum Read {
-    /// These bytes arrive after `dt_ns`.
-    Bytes {
-        /// Time since the previous read, ns.
-        dt_ns: u64,
-        /// The bytes.
-        bytes: Vec<u8>,
-    },
-    /// The port fails (unplugged): the driver's link reconnects.
-    Unplug,
-}
-
-#[derive(Debug, Default)]
-struct Feed {
-    reads: VecDeque<Read>,
-    written: u64,
-}
-
-fn lock(feed: &Mutex<Feed>) -> MutexGuard<'_, Feed> {
-    feed.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
-}
-
-/// Opens [`MemTransport`]s that replay a script of reads: the production serial
-/// drivers run on it unchanged (they are generic over [`Connector`]).
-#[derive(Debug, Clone)]
-pub struct MemConnector {
-    feed: Arc<Mutex<Feed>>,
-    clock: Arc<FuzzClock>,
-}
-
-impl MemConnector {
-    /// A connector replaying `reads`, advancing `clock` as the bytes arrive.
-    pub fn new(reads: Vec<Read>, clock: Arc<FuzzClock>) -> Self {
-        MemConnector {
-            feed: Arc::new(Mutex::new(Feed {
-                reads: reads.into(),
-                written: 0,
-            })),
-            clock,
-        }
-    }
-
-    /// Whether the script was read to its end.
-    pub fn done(&self) -> bool {
-        lock(&self.feed).reads.is_empty()
-    }
-
-    /// Bytes the driver wrote.
-    pub fn written(&self) -> u64 {
-        lock(&self.feed).written
-    }
-}
-
-impl Connector for MemConnector {
-    type Transport = MemTransport;
-
-    fn connect(&mut self) -> io::Result<MemTransport> {
-        Ok(MemTransport {
-            feed: self.feed.clone(),
-            clock: self.clock.clone(),
-        })
-    }
-
-    fn port(&self) -> &str {
-        "fuzz"
-    }
-}
-
-/// The transport of [`MemConnector`].
-#[derive(Debug)]
-pub struct MemTransport {
-    feed: Arc<Mutex<Feed>>,
-    clock: Arc<FuzzClock>,
-}
-
-impl Transport for MemTransport {
-    fn read(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize> {
-        let mut feed = lock(&self.feed);
-        match feed.reads.pop_front() {
-            None => {
-                // Nothing more will come: the read times out.
-                self.clock
-                    .advance(u64::try_from(timeout.as_nanos()).unwrap_or(u64::MAX));
-                Ok(0)
-            }
-            Some(Read::Unplug) => Err(io::Error::new(
-                io::ErrorKind::BrokenPipe,
-                "fuzz: port unplugged",
-            )),
-            Some(Read::Bytes { dt_ns, mut bytes }) => {
-                self.clock.advance(dt_ns);
-                let n = bytes.len().min(buf.len());
-                buf[..n].copy_from_slice(&bytes[..n]);
-                if n < bytes.len() {
-                    // The rest arrives with the next read, at once.
-                    let rest = bytes.split_off(n);
-                    feed.reads.push_front(Read::Bytes {
-                        dt_ns: 0,
-                        bytes: rest,
-                    });
-                }
-                Ok(n)
-            }
-        }
-    }
-
-    fn write_all(&mut self, data: &[u8]) -> io::Result<()> {
-        lock(&self.feed).written += data.len() as u64;
-        Ok(())
-    }
-}
-
 /// A temporary directory for the targets that need files (logs, maps), on tmpfs where
 /// there is one: a file system that never waits for a disk makes those targets several
 /// times faster (SQLite and the log writer sync their files).
@@ -302,19 +153,19 @@ pub fn scratch_dir() -> io::Result<tempfile::TempDir> {
 
 /// Splits `data` into the reads of a serial link: chunk sizes and gaps drawn from a
 /// PRNG seeded by the input, with an occasional unplug.
-pub fn serial_script(data: &[u8], max_chunk: usize, max_gap_ns: u64) -> Vec<Read> {
+pub fn serial_script(data: &[u8], max_chunk: usize, max_gap_ns: u64) -> Vec<Step<u8>> {
     let mut rng = Rng::new(hash(data));
     let mut reads = Vec::new();
     let mut rest = data;
     while !rest.is_empty() {
         if rng.one_in(64) {
-            reads.push(Read::Unplug);
+            reads.push(Step::Unplug { failed_opens: 0 });
         }
         let n = rng.range(1, max_chunk).min(rest.len());
         let (chunk, tail) = rest.split_at(n);
-        reads.push(Read::Bytes {
+        reads.push(Step::Data {
             dt_ns: rng.below(max_gap_ns + 1),
-            bytes: chunk.to_vec(),
+            items: chunk.to_vec(),
         });
         rest = tail;
     }

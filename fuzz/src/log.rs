@@ -56,7 +56,7 @@ fn decode_message(topic: &str, data: &[u8], scan: &mut Scan) {
         }
         topics::CAMERA_INFO => {
             if let Ok(c) = ros::decode_camera_info(data) {
-                let _ = viwod::slam_thread::intrinsics_of(&c);
+                let _ = viwod::convert::intrinsics_of(&c);
                 if scan.info.is_none() {
                     scan.info = Some(c);
                 }
@@ -93,7 +93,7 @@ fn decode_cdr(data: &[u8]) -> u64 {
     .count() as u64;
     if let Ok(c) = ros::decode_camera_info(data) {
         ok += 1;
-        let _ = viwod::slam_thread::intrinsics_of(&c);
+        let _ = viwod::convert::intrinsics_of(&c);
     }
     if let Ok(v) = images::decode_compressed(data) {
         // Small sizes: the decoders check the image's own size against them.

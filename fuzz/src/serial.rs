@@ -3,13 +3,17 @@
 
 use firmware_protocol::hi226::{self, MAX_FRAME_LEN};
 use firmware_protocol::stm32::{Message, WheelCommand, serial};
+use std::sync::Arc;
+
 use viwo_core::component::Component;
+use viwo_core::time::SimClock;
 use viwo_drivers::Collect;
 use viwo_drivers::hi226::{Hi226Config, Hi226Driver, frame_to_sample};
+use viwo_drivers::scripted::ScriptedConnector;
 use viwo_drivers::stm32::{Stm32Config, Stm32Driver};
 
 use crate::Depth;
-use crate::input::{FuzzClock, MemConnector, Rng, hash, serial_script};
+use crate::input::{Rng, hash, serial_script};
 
 /// How a byte stream is handed to a decoder.
 #[derive(Debug, Clone, Copy)]
@@ -122,12 +126,12 @@ pub fn hi226_depth(data: &[u8]) -> Depth {
     assert_eq!(whole, bytewise, "hi226: byte-at-a-time events differ");
     assert_eq!(whole, random, "hi226: chunked events differ");
 
-    let clock = FuzzClock::new(1_000_000_000);
-    let conn = MemConnector::new(serial_script(data, 300, 20_000_000), clock.clone());
+    let clock = SimClock::stepping(1_000_000_000);
+    let conn = ScriptedConnector::new("fuzz", clock.clone(), serial_script(data, 300, 20_000_000));
     let Ok(mut drv) = Hi226Driver::new(
         Hi226Config::default(),
         conn.clone(),
-        clock,
+        Arc::new(clock),
         Collect::default(),
     ) else {
         return depth;
@@ -139,7 +143,11 @@ pub fn hi226_depth(data: &[u8]) -> Depth {
 
 /// Runs a driver until its script is read (and a little past, for the stall paths),
 /// calling `between` after each `process`.
-fn run_driver<D: Component>(drv: &mut D, conn: &MemConnector, mut between: impl FnMut(&mut D)) {
+fn run_driver<D: Component>(
+    drv: &mut D,
+    conn: &ScriptedConnector<u8>,
+    mut between: impl FnMut(&mut D),
+) {
     if drv.start().is_err() {
         return;
     }
@@ -240,13 +248,13 @@ pub fn stm32_serial_depth(data: &[u8]) -> Depth {
     assert_eq!(whole, bytewise, "stm32: byte-at-a-time events differ");
     assert_eq!(whole, random, "stm32: chunked events differ");
 
-    let clock = FuzzClock::new(1_000_000_000);
+    let clock = SimClock::stepping(1_000_000_000);
     // Gaps up to 300 ms: the 2 Hz TimePings go out between reads.
-    let conn = MemConnector::new(serial_script(data, 64, 300_000_000), clock.clone());
+    let conn = ScriptedConnector::new("fuzz", clock.clone(), serial_script(data, 64, 300_000_000));
     let Ok(mut drv) = Stm32Driver::new(
         Stm32Config::default(),
         conn.clone(),
-        clock,
+        Arc::new(clock),
         Collect::default(),
     ) else {
         return depth;

@@ -13,6 +13,7 @@ use super::{
     CameraError, CameraLinkSettings, CameraSource, ConfigProblem, FrameMeta, FrameOutputs,
     FrameStamp,
 };
+use crate::backoff::Backoff;
 use crate::health::{DecodeCounters, HealthTracker};
 use crate::link::LinkCounters;
 
@@ -133,8 +134,7 @@ pub struct CameraDriver<S: CameraSource, O: FrameOutputs> {
     clock_use: ClockUse,
     state: LinkState,
     open: bool,
-    backoff_ms: u64,
-    next_attempt_ns: u64,
+    backoff: Backoff,
     last_frame_ns: u64,
     last_sequence: Option<u64>,
     seq: u64,
@@ -177,14 +177,16 @@ impl<S: CameraSource, O: FrameOutputs> CameraDriver<S, O> {
             out,
             health: HealthTracker::new(DeviceKind::Camera, 1_000_000_000, now),
             clock,
-            backoff_ms: settings.link.reconnect_min_ms,
+            backoff: Backoff::new(
+                settings.link.reconnect_min_ms,
+                settings.link.reconnect_max_ms,
+            ),
             settings,
             device_clock,
             foreign_clock,
             clock_use: ClockUse::None,
             state: LinkState::Starting,
             open: false,
-            next_attempt_ns: 0,
             last_frame_ns: now,
             last_sequence: None,
             seq: 0,
@@ -212,7 +214,7 @@ impl<S: CameraSource, O: FrameOutputs> CameraDriver<S, O> {
 
     /// Host time of the next open attempt while the camera is not open, ns.
     pub fn next_retry_ns(&self) -> u64 {
-        self.next_attempt_ns
+        self.backoff.next_attempt_ns()
     }
 
     /// The last error text (empty if none).
@@ -257,7 +259,7 @@ impl<S: CameraSource, O: FrameOutputs> CameraDriver<S, O> {
                 self.open = true;
                 self.stats.connects += 1;
                 self.stats.failed_attempts = 0;
-                self.backoff_ms = self.settings.link.reconnect_min_ms;
+                self.backoff.succeeded();
                 self.last_frame_ns = now;
                 self.last_sequence = None;
                 // A reopened camera may have been power-cycled: its clock and counter
@@ -282,8 +284,7 @@ impl<S: CameraSource, O: FrameOutputs> CameraDriver<S, O> {
                 let now = self.clock.now_ns();
                 self.stats.failed_attempts += 1;
                 self.last_error = e.to_string();
-                self.next_attempt_ns = now + self.backoff_ms * NS_PER_MS;
-                self.backoff_ms = (self.backoff_ms * 2).min(self.settings.link.reconnect_max_ms);
+                self.backoff.failed(now);
                 Err(e)
             }
         }
@@ -294,13 +295,7 @@ impl<S: CameraSource, O: FrameOutputs> CameraDriver<S, O> {
         self.open = false;
         self.stats.disconnects += 1;
         self.state = LinkState::Disconnected;
-        self.backoff_ms = self.settings.link.reconnect_min_ms;
-        let now = self.clock.now_ns();
-        self.next_attempt_ns = if reopen_now {
-            now
-        } else {
-            now + self.backoff_ms * NS_PER_MS
-        };
+        self.backoff.lost(self.clock.now_ns(), reopen_now);
         tracing::warn!(port = self.source.port(), error = %why, "camera lost, reconnecting");
         self.last_error = why;
     }
@@ -396,7 +391,7 @@ impl<S: CameraSource, O: FrameOutputs> CameraDriver<S, O> {
             connects: self.stats.connects,
             disconnects: self.stats.disconnects,
             stalls: self.stats.stalls,
-            bytes: self.stats.bytes,
+            units: self.stats.bytes,
         };
         let dec = DecodeCounters {
             frames: self.stats.frames,
@@ -451,8 +446,11 @@ impl<S: CameraSource, O: FrameOutputs> Component for CameraDriver<S, O> {
     fn process(&mut self) -> Result<Progress, CameraError> {
         if !self.open {
             let now = self.clock.now_ns();
-            if now < self.next_attempt_ns {
-                let until = self.next_attempt_ns.min(now + WAIT.as_nanos() as u64);
+            if !self.backoff.ready(now) {
+                let until = self
+                    .backoff
+                    .next_attempt_ns()
+                    .min(now + WAIT.as_nanos() as u64);
                 self.clock.sleep_until_ns(until);
                 self.report_if_due();
                 return Ok(Progress::Idle);
