@@ -5,6 +5,89 @@
 use iceoryx2::prelude::ZeroCopySend;
 use serde::Serialize;
 
+/// A `#[repr(u8)]` enum that travels in a `u8` field of a message, with its `from_u8`
+/// and, when every variant is given a name, its `name`, all from one table:
+///
+/// ```text
+/// wire_enum! {
+///     /// (doc, derives, #[repr(u8)], ... as on any enum)
+///     pub enum E {
+///         /// (variant doc)
+///         A = 0 => "a",
+///         B = 1 => "b",
+///     }
+///     /// (doc of from_u8)
+///     fn from_u8 -> Self, else A;   // an unknown value is A
+///     // or: fn from_u8 -> Option<Self>;   an unknown value is None
+///     /// (doc of name)
+///     fn name;                      // only with `=> "name"` on every variant
+/// }
+/// ```
+macro_rules! wire_enum {
+    // The body of `from_u8`: a fallback variant, or `None`.
+    (@from_u8 $v:ident, [$fallback:ident], $($variant:ident = $value:literal),+) => {
+        match $v {
+            $($value => Self::$variant,)+
+            _ => Self::$fallback,
+        }
+    };
+    (@from_u8 $v:ident, [], $($variant:ident = $value:literal),+) => {
+        match $v {
+            $($value => Some(Self::$variant),)+
+            _ => None,
+        }
+    };
+    // Every variant named: the enum and `from_u8` by the last arm, then `name`.
+    (
+        $(#[$meta:meta])*
+        $vis:vis enum $enum:ident {
+            $($(#[$vmeta:meta])* $variant:ident = $value:literal => $text:literal,)+
+        }
+        $(#[$from_meta:meta])*
+        fn from_u8 -> $ret:ty $(, else $fallback:ident)?;
+        $(#[$name_meta:meta])*
+        fn name;
+    ) => {
+        wire_enum! {
+            $(#[$meta])*
+            $vis enum $enum {
+                $($(#[$vmeta])* $variant = $value,)+
+            }
+            $(#[$from_meta])*
+            fn from_u8 -> $ret $(, else $fallback)?;
+        }
+
+        impl $enum {
+            $(#[$name_meta])*
+            pub fn name(self) -> &'static str {
+                match self {
+                    $(Self::$variant => $text,)+
+                }
+            }
+        }
+    };
+    (
+        $(#[$meta:meta])*
+        $vis:vis enum $enum:ident {
+            $($(#[$vmeta:meta])* $variant:ident = $value:literal,)+
+        }
+        $(#[$from_meta:meta])*
+        fn from_u8 -> $ret:ty $(, else $fallback:ident)?;
+    ) => {
+        $(#[$meta])*
+        $vis enum $enum {
+            $($(#[$vmeta])* $variant = $value,)+
+        }
+
+        impl $enum {
+            $(#[$from_meta])*
+            pub fn from_u8(v: u8) -> $ret {
+                wire_enum!(@from_u8 v, [$($fallback)?], $($variant = $value),+)
+            }
+        }
+    };
+}
+
 /// Length of the fixed, NUL-padded text fields (device paths, names).
 pub const NAME_LEN: usize = 48;
 
@@ -124,88 +207,50 @@ pub struct WheelSample {
     pub reserved: u32,
 }
 
-/// Which device a [`DeviceHealth`] describes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[repr(u8)]
-pub enum DeviceKind {
-    /// Unknown / not set.
-    Unknown = 0,
-    /// The Hi226 IMU.
-    Imu = 1,
-    /// The STM32 wheel controller.
-    Wheel = 2,
-    /// The RGB-D camera.
-    Camera = 3,
-    /// The field-log recorder (rate_hz is its write rate in MB/s).
-    Recorder = 4,
-}
-
-impl DeviceKind {
-    /// From the wire value.
-    pub fn from_u8(v: u8) -> Self {
-        match v {
-            1 => DeviceKind::Imu,
-            2 => DeviceKind::Wheel,
-            3 => DeviceKind::Camera,
-            4 => DeviceKind::Recorder,
-            _ => DeviceKind::Unknown,
-        }
+wire_enum! {
+    /// Which device a [`DeviceHealth`] describes.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+    #[repr(u8)]
+    pub enum DeviceKind {
+        /// Unknown / not set.
+        Unknown = 0 => "unknown",
+        /// The Hi226 IMU.
+        Imu = 1 => "imu",
+        /// The STM32 wheel controller.
+        Wheel = 2 => "wheel",
+        /// The RGB-D camera.
+        Camera = 3 => "camera",
+        /// The field-log recorder (rate_hz is its write rate in MB/s).
+        Recorder = 4 => "recorder",
     }
-
+    /// From the wire value.
+    fn from_u8 -> Self, else Unknown;
     /// Short name as used by the CLI.
-    pub fn name(self) -> &'static str {
-        match self {
-            DeviceKind::Unknown => "unknown",
-            DeviceKind::Imu => "imu",
-            DeviceKind::Wheel => "wheel",
-            DeviceKind::Camera => "camera",
-            DeviceKind::Recorder => "recorder",
-        }
+    fn name;
+}
+
+wire_enum! {
+    /// The connection state of a device as its driver sees it.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+    #[repr(u8)]
+    pub enum LinkState {
+        /// The driver has not started yet.
+        Starting = 0 => "starting",
+        /// The port is being opened (first time or after a disconnect).
+        Connecting = 1 => "connecting",
+        /// Frames arrive.
+        Streaming = 2 => "streaming",
+        /// The port is open but no valid frame arrived for longer than the stall timeout.
+        Stalled = 3 => "stalled",
+        /// The port is gone (unplugged, read error); reconnecting with backoff.
+        Disconnected = 4 => "disconnected",
+        /// The driver stopped.
+        Stopped = 5 => "stopped",
     }
-}
-
-/// The connection state of a device as its driver sees it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
-#[repr(u8)]
-pub enum LinkState {
-    /// The driver has not started yet.
-    Starting = 0,
-    /// The port is being opened (first time or after a disconnect).
-    Connecting = 1,
-    /// Frames arrive.
-    Streaming = 2,
-    /// The port is open but no valid frame arrived for longer than the stall timeout.
-    Stalled = 3,
-    /// The port is gone (unplugged, read error); reconnecting with backoff.
-    Disconnected = 4,
-    /// The driver stopped.
-    Stopped = 5,
-}
-
-impl LinkState {
     /// From the wire value.
-    pub fn from_u8(v: u8) -> Self {
-        match v {
-            1 => LinkState::Connecting,
-            2 => LinkState::Streaming,
-            3 => LinkState::Stalled,
-            4 => LinkState::Disconnected,
-            5 => LinkState::Stopped,
-            _ => LinkState::Starting,
-        }
-    }
-
+    fn from_u8 -> Self, else Starting;
     /// Lower-case name for status lines.
-    pub fn name(self) -> &'static str {
-        match self {
-            LinkState::Starting => "starting",
-            LinkState::Connecting => "connecting",
-            LinkState::Streaming => "streaming",
-            LinkState::Stalled => "stalled",
-            LinkState::Disconnected => "disconnected",
-            LinkState::Stopped => "stopped",
-        }
-    }
+    fn name;
 }
 
 /// A device driver's health, published once a second and on every state change.
@@ -355,40 +400,24 @@ pub struct ThreadHealth {
     pub reserved: [u8; 7],
 }
 
-/// Lifecycle state of a daemon thread.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[repr(u8)]
-pub enum ThreadState {
-    /// Starting (before `start` returned).
-    Starting = 0,
-    /// Processing.
-    Running = 1,
-    /// Stopped cleanly.
-    Stopped = 2,
-    /// Stopped after an error.
-    Failed = 3,
-}
-
-impl ThreadState {
+wire_enum! {
+    /// Lifecycle state of a daemon thread.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+    #[repr(u8)]
+    pub enum ThreadState {
+        /// Starting (before `start` returned).
+        Starting = 0 => "starting",
+        /// Processing.
+        Running = 1 => "running",
+        /// Stopped cleanly.
+        Stopped = 2 => "stopped",
+        /// Stopped after an error.
+        Failed = 3 => "failed",
+    }
     /// From the wire value.
-    pub fn from_u8(v: u8) -> Self {
-        match v {
-            1 => ThreadState::Running,
-            2 => ThreadState::Stopped,
-            3 => ThreadState::Failed,
-            _ => ThreadState::Starting,
-        }
-    }
-
+    fn from_u8 -> Self, else Starting;
     /// Lower-case name.
-    pub fn name(self) -> &'static str {
-        match self {
-            ThreadState::Starting => "starting",
-            ThreadState::Running => "running",
-            ThreadState::Stopped => "stopped",
-            ThreadState::Failed => "failed",
-        }
-    }
+    fn name;
 }
 
 /// The daemon's summary, published by the supervisor once a second.
@@ -546,77 +575,57 @@ impl WheelCommandFate {
     pub const ACCEL_LIMITED: u8 = 2;
 }
 
-/// [`WheelCommandFate::fate`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[repr(u8)]
-pub enum CommandFate {
-    /// Sent to the MCU.
-    Forwarded = 0,
-    /// Older than its TTL.
-    Stale = 1,
-    /// Stamped in the future beyond `max_future_ms`.
-    Future = 2,
-    /// A speed that is not a number.
-    NotFinite = 3,
-    /// TTL 0.
-    ZeroTtl = 4,
-    /// Another source holds the lease.
-    Leased = 5,
-    /// The write to the MCU failed (link down).
-    SendFailed = 6,
-}
-
-impl CommandFate {
-    /// From the wire value.
-    pub fn from_u8(v: u8) -> Option<CommandFate> {
-        Some(match v {
-            0 => CommandFate::Forwarded,
-            1 => CommandFate::Stale,
-            2 => CommandFate::Future,
-            3 => CommandFate::NotFinite,
-            4 => CommandFate::ZeroTtl,
-            5 => CommandFate::Leased,
-            6 => CommandFate::SendFailed,
-            _ => return None,
-        })
+wire_enum! {
+    /// [`WheelCommandFate::fate`].
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+    #[repr(u8)]
+    pub enum CommandFate {
+        /// Sent to the MCU.
+        Forwarded = 0,
+        /// Older than its TTL.
+        Stale = 1,
+        /// Stamped in the future beyond `max_future_ms`.
+        Future = 2,
+        /// A speed that is not a number.
+        NotFinite = 3,
+        /// TTL 0.
+        ZeroTtl = 4,
+        /// Another source holds the lease.
+        Leased = 5,
+        /// The write to the MCU failed (link down).
+        SendFailed = 6,
     }
+    /// From the wire value.
+    fn from_u8 -> Option<CommandFate>;
 }
 
-/// Faults a simulated device can be told to inject (`viwo sim fault`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[repr(u8)]
-pub enum SimFault {
-    /// Write `param` random bytes between two frames.
-    Garbage = 1,
-    /// Send the next frame with a corrupted CRC.
-    BadCrc = 2,
-    /// Drop one byte from the middle of the next frame.
-    DropByte = 3,
-    /// Send nothing for `param` ms (the device keeps sampling; the samples are lost).
-    Stall = 4,
-    /// Close the pty (the device disappears); it stays away until `Replug`.
-    Unplug = 5,
-    /// Create a new pty and point the device's stable path at it.
-    Replug = 6,
-    /// Unplug, stay away `param` ms, replug.
-    UnplugFor = 7,
+wire_enum! {
+    /// Faults a simulated device can be told to inject (`viwo sim fault`).
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+    #[repr(u8)]
+    pub enum SimFault {
+        /// Write `param` random bytes between two frames.
+        Garbage = 1 => "garbage",
+        /// Send the next frame with a corrupted CRC.
+        BadCrc = 2 => "bad-crc",
+        /// Drop one byte from the middle of the next frame.
+        DropByte = 3 => "drop-byte",
+        /// Send nothing for `param` ms (the device keeps sampling; the samples are lost).
+        Stall = 4 => "stall",
+        /// Close the pty (the device disappears); it stays away until `Replug`.
+        Unplug = 5 => "unplug",
+        /// Create a new pty and point the device's stable path at it.
+        Replug = 6 => "replug",
+        /// Unplug, stay away `param` ms, replug.
+        UnplugFor = 7 => "unplug-for",
+    }
+    /// From the wire value.
+    fn from_u8 -> Option<Self>;
+    /// Name as typed on the command line.
+    fn name;
 }
 
 impl SimFault {
-    /// From the wire value.
-    pub fn from_u8(v: u8) -> Option<Self> {
-        Some(match v {
-            1 => SimFault::Garbage,
-            2 => SimFault::BadCrc,
-            3 => SimFault::DropByte,
-            4 => SimFault::Stall,
-            5 => SimFault::Unplug,
-            6 => SimFault::Replug,
-            7 => SimFault::UnplugFor,
-            _ => return None,
-        })
-    }
-
     /// Every fault, for the CLI's help and parser.
     pub const ALL: [SimFault; 7] = [
         SimFault::Garbage,
@@ -627,19 +636,6 @@ impl SimFault {
         SimFault::Replug,
         SimFault::UnplugFor,
     ];
-
-    /// Name as typed on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            SimFault::Garbage => "garbage",
-            SimFault::BadCrc => "bad-crc",
-            SimFault::DropByte => "drop-byte",
-            SimFault::Stall => "stall",
-            SimFault::Unplug => "unplug",
-            SimFault::Replug => "replug",
-            SimFault::UnplugFor => "unplug-for",
-        }
-    }
 }
 
 /// The simulator's answer to a [`SimCommand`].
@@ -1075,4 +1071,26 @@ pub struct FusionHealth {
     pub degraded_no_imu: u8,
     /// Explicit padding.
     pub reserved: [u8; 4],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wire_enums_read_their_values_back_and_fall_back_on_unknown_ones() {
+        for f in SimFault::ALL {
+            assert_eq!(SimFault::from_u8(f as u8), Some(f));
+        }
+        assert_eq!(SimFault::from_u8(0), None);
+        assert_eq!(SimFault::UnplugFor.name(), "unplug-for");
+        assert_eq!(CommandFate::from_u8(6), Some(CommandFate::SendFailed));
+        assert_eq!(CommandFate::from_u8(7), None);
+        assert_eq!(DeviceKind::from_u8(4).name(), "recorder");
+        assert_eq!(DeviceKind::from_u8(5), DeviceKind::Unknown);
+        assert_eq!(LinkState::from_u8(4), LinkState::Disconnected);
+        assert_eq!(LinkState::from_u8(200).name(), "starting");
+        assert_eq!(ThreadState::from_u8(3).name(), "failed");
+        assert_eq!(ThreadState::from_u8(4), ThreadState::Starting);
+    }
 }

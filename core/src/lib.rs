@@ -8,12 +8,16 @@
 //! - [`tf`]: the tree of coordinate frames ([`tf::TfTree`]: static and time-stamped
 //!   transforms, REP-103/REP-105 conventions).
 //! - [`tum`]: TUM trajectory lines, the format of every trajectory viwo writes.
+//! - `image` (cargo feature `image`): the JPEG → RGB8 decoder of the camera drivers and
+//!   the field log.
 //!
 //! Nothing outside this crate reads the operating system's clocks (enforced by
 //! `clippy.toml`), so every component can be driven by simulated time in tests and replay.
 
 pub mod component;
 pub mod config;
+#[cfg(feature = "image")]
+pub mod image;
 pub mod tf;
 pub mod time;
 pub mod timesync;

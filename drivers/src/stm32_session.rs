@@ -530,6 +530,12 @@ pub trait McuFraming {
     fn counters(&self) -> DecodeCounters;
 }
 
+/// A [`Connector`] whose transport carries `I`: what [`Stm32`] over an [`McuFraming`]
+/// with `Item = I` needs of its connector (bytes for serial, CAN frames for CAN).
+pub trait McuConnector<I>: Connector<Transport: Transport<Item = I>> {}
+
+impl<I, C: Connector<Transport: Transport<Item = I>>> McuConnector<I> for C {}
+
 /// The STM32 protocol over framing `F`: messages into [`McuSession::handle`], TimePings
 /// at `time_ping_hz`, wheel commands out, a stop command at shutdown.
 pub struct Stm32<F, O> {
@@ -560,7 +566,7 @@ impl<F: McuFraming, O: Outputs<WheelSample>> Stm32<F, O> {
         })
     }
 
-    fn send_command<C: Connector<Transport: Transport<Item = F::Item>>>(
+    fn send_command<C: McuConnector<F::Item>>(
         &mut self,
         link: &mut Link<C>,
         cmd: &WheelCommand,
@@ -573,7 +579,7 @@ impl<F: McuFraming, O: Outputs<WheelSample>> Stm32<F, O> {
 
 impl<C, F, O> Protocol<C> for Stm32<F, O>
 where
-    C: Connector<Transport: Transport<Item = F::Item>>,
+    C: McuConnector<F::Item>,
     F: McuFraming,
     O: Outputs<WheelSample>,
 {
@@ -637,7 +643,7 @@ where
 
 impl<C, F, O> FramedDriver<C, Stm32<F, O>>
 where
-    C: Connector<Transport: Transport<Item = F::Item>>,
+    C: McuConnector<F::Item>,
     F: McuFraming,
     O: Outputs<WheelSample>,
 {
@@ -721,7 +727,7 @@ where
 
 impl<C, F, O> WheelCommandSink for FramedDriver<C, Stm32<F, O>>
 where
-    C: Connector<Transport: Transport<Item = F::Item>>,
+    C: McuConnector<F::Item>,
     F: McuFraming,
     O: Outputs<WheelSample>,
 {

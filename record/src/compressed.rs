@@ -8,10 +8,7 @@
 //! [`crate::ros::encode_depth`]; PNG keeps every value, so depth is exact.
 
 use viwo_bus::RgbdFrame;
-use zune_jpeg::JpegDecoder;
-use zune_jpeg::zune_core::bytestream::ZCursor;
-use zune_jpeg::zune_core::colorspace::ColorSpace;
-use zune_jpeg::zune_core::options::DecoderOptions;
+use viwo_core::image::{JpegError, decode_jpeg_rgb8};
 
 use crate::cdr::{CdrError, CdrReader, CdrWriter};
 use crate::ros::Schema;
@@ -304,26 +301,25 @@ pub fn decode_color_into(
         });
     }
     match codec_of(im.format) {
+        // An image larger than the camera_info says is refused in its headers.
         Some("jpeg") => {
-            let options = DecoderOptions::default()
-                .jpeg_set_out_colorspace(ColorSpace::RGB)
-                .set_max_width(width as usize)
-                .set_max_height(height as usize);
-            let mut dec = JpegDecoder::new_with_options(ZCursor::new(im.data), options);
-            dec.decode_headers()
-                .map_err(|e| CodecError::JpegDecode(format!("{e:?}")))?;
-            let (gw, gh) = dec.dimensions().unwrap_or((0, 0));
-            if (gw as u32, gh as u32) != (width, height) {
-                return Err(CodecError::Size {
+            decode_jpeg_rgb8(im.data, width, height, (width, height), dst).map_err(|e| match e {
+                JpegError::Decode(e) => CodecError::JpegDecode(e),
+                JpegError::Size { got_w, got_h, .. } => CodecError::Size {
                     what: "JPEG",
-                    got_w: gw as u32,
-                    got_h: gh as u32,
+                    got_w,
+                    got_h,
                     width,
                     height,
-                });
-            }
-            dec.decode_into(&mut dst[..need])
-                .map_err(|e| CodecError::JpegDecode(format!("{e:?}")))
+                },
+                JpegError::Destination { got, .. } => CodecError::Size {
+                    what: "destination",
+                    got_w: got as u32,
+                    got_h: 1,
+                    width,
+                    height,
+                },
+            })
         }
         Some(_) => {
             let (w, h, bytes) = decode_png(png_part(im.data))?;

@@ -3,17 +3,14 @@
 //!
 //! - [`yuyv_to_rgb`]: packed YUV 4:2:2 (`YUYV`, the UVC default) → RGB8, BT.601, limited
 //!   or full range.
-//! - [`MjpegDecoder`]: MJPEG (`MJPG`) → RGB8 with `zune-jpeg`, including the UVC/AVI
-//!   flavour that omits the Huffman tables.
+//! - [`MjpegDecoder`]: MJPEG (`MJPG`) → RGB8 with [`viwo_core::image`] (`zune-jpeg`),
+//!   including the UVC/AVI flavour that omits the Huffman tables.
 //! - [`z16_copy`]: 16-bit little-endian depth (`Z16 `) → `u16` with the source stride.
 //!
 //! All functions are pure and return [`ConvertError`] on inconsistent sizes instead of
 //! panicking: the input comes from a device.
 
-use zune_jpeg::JpegDecoder;
-use zune_jpeg::zune_core::bytestream::ZCursor;
-use zune_jpeg::zune_core::colorspace::ColorSpace;
-use zune_jpeg::zune_core::options::DecoderOptions;
+use viwo_core::image::{JpegError, decode_jpeg_rgb8};
 
 /// Why a frame could not be converted.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -393,24 +390,23 @@ impl MjpegDecoder {
                 &self.scratch
             }
         };
-        let options = DecoderOptions::default()
-            .jpeg_set_out_colorspace(ColorSpace::RGB)
-            .set_max_width(crate::camera::MAX_WIDTH as usize)
-            .set_max_height(crate::camera::MAX_HEIGHT as usize);
-        let mut dec = JpegDecoder::new_with_options(ZCursor::new(data), options);
-        dec.decode_headers()
-            .map_err(|e| ConvertError::Jpeg(format!("{e:?}")))?;
-        let (gw, gh) = dec.dimensions().unwrap_or((0, 0));
-        if (gw as u32, gh as u32) != (width, height) {
-            return Err(ConvertError::JpegSize {
-                got_w: gw as u32,
-                got_h: gh as u32,
+        // Up to the largest frame a camera may have; then it must be the negotiated size.
+        let max = (crate::camera::MAX_WIDTH, crate::camera::MAX_HEIGHT);
+        decode_jpeg_rgb8(data, width, height, max, dst).map_err(|e| match e {
+            JpegError::Decode(e) => ConvertError::Jpeg(e),
+            JpegError::Size {
+                got_w,
+                got_h,
                 width,
                 height,
-            });
-        }
-        dec.decode_into(&mut dst[..need])
-            .map_err(|e| ConvertError::Jpeg(format!("{e:?}")))
+            } => ConvertError::JpegSize {
+                got_w,
+                got_h,
+                width,
+                height,
+            },
+            JpegError::Destination { got, need } => ConvertError::Destination { got, need },
+        })
     }
 }
 
