@@ -3,12 +3,42 @@
 //! object per frame, with an error summary on stderr.
 
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use firmware_protocol::hi226;
 use firmware_protocol::stm32::{Message, serial};
 use serde_json::{Value, json};
+
+/// `viwo decode`.
+#[derive(Debug, clap::Args)]
+pub struct DecodeArgs {
+    /// The protocol.
+    protocol: Protocol,
+    /// The capture file.
+    file: PathBuf,
+}
+
+/// The protocols `viwo decode` reads.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum Protocol {
+    /// HiPNUC Hi226 (0x5A 0xA5 frames).
+    Hi226,
+    /// STM32 serial (COBS frames).
+    Stm32,
+}
+
+/// `viwo decode PROTOCOL FILE`: JSON lines on stdout, damaged frames on stderr. Damaged
+/// frames are findings, not failures: the summary says how many, the exit code is 0.
+pub fn run(args: &DecodeArgs) -> Result<()> {
+    let mut out = std::io::stdout().lock();
+    let mut err = std::io::stderr().lock();
+    match args.protocol {
+        Protocol::Hi226 => hi226_file(&args.file, &mut out, &mut err)?,
+        Protocol::Stm32 => stm32_file(&args.file, &mut out, &mut err)?,
+    };
+    Ok(())
+}
 
 /// How many individual errors are printed before only the summary counts them.
 const MAX_ERRORS_SHOWN: usize = 20;

@@ -1,24 +1,63 @@
-//! `viwo log info|recover FILE` and `viwo replay FILE [--rate X] [--loop] [--pipeline]`.
+//! `viwo log info|compress|recover`: field logs, their summary, compression and recovery.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
-use viwo_bus::{
-    Bus, CameraInfo, ColorFormat, ImuSample, MAX_IMAGE_HEIGHT, MAX_IMAGE_WIDTH, RgbdFrame,
-    WheelSample,
-};
-use viwo_core::time::{Clock, MonotonicClock};
 use viwo_record::reader::LogFile;
 use viwo_record::ros;
+
+use crate::log_samples::{frame_size, read_samples};
+
+/// `viwo log`.
+#[derive(Debug, clap::Subcommand)]
+pub enum LogCmd {
+    /// Topics, counts, rates, MB and MB/h (like `mcap info`) of a log file (with its
+    /// camera file) or a log directory, and how many hours the size caps keep.
+    Info {
+        /// An MCAP log, or a directory of them.
+        file: PathBuf,
+        /// The daemon config whose [log] caps to apply (default: the built-in caps).
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+    },
+    /// Rewrite a log with its camera images compressed (JPEG colour, PNG depth), as the
+    /// recorder writes them with camera_format = "compressed".
+    Compress {
+        /// The MCAP log (its camera file is read with it).
+        file: PathBuf,
+        /// Write the new files here.
+        #[arg(long, value_name = "DIR")]
+        out_dir: PathBuf,
+        /// The daemon config whose [log] settings to apply (camera_max_hz, jpeg_quality).
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+    },
+    /// Rewrite a file cut short (crash, power loss, full disk) into a complete one.
+    Recover {
+        /// The MCAP log.
+        file: PathBuf,
+    },
+}
+
+/// `viwo log ...`.
+pub fn run(cmd: &LogCmd) -> Result<()> {
+    match cmd {
+        LogCmd::Info { file, config } => info(file, config.as_deref()),
+        LogCmd::Compress {
+            file,
+            out_dir,
+            config,
+        } => compress(file, out_dir, config.as_deref()),
+        LogCmd::Recover { file } => recover(file),
+    }
+}
 
 /// `viwo log info PATH [--config FILE]`: topics, counts, rates, MB and MB/h (like `mcap
 /// info`) of one log file (with its camera twin) or of every file in a log directory;
 /// for a directory also how many hours of each class the configured caps keep at the
 /// measured rates.
-pub fn info(path: &Path, config: Option<&Path>) -> Result<()> {
+fn info(path: &Path, config: Option<&Path>) -> Result<()> {
     use viwo_record::log::{core_of_camera, is_camera_file};
     let mut out = std::io::stdout().lock();
     let files = if path.is_dir() {
@@ -232,7 +271,7 @@ pub fn info(path: &Path, config: Option<&Path>) -> Result<()> {
 /// `jpeg_quality`, into their own camera file; every other message copied as it is
 /// (log and publish times kept). Shrinks an old raw log, and gives the compressed twin
 /// of the same run for comparing replays.
-pub fn compress(input: &Path, out_dir: &Path, config: Option<&Path>) -> Result<()> {
+fn compress(input: &Path, out_dir: &Path, config: Option<&Path>) -> Result<()> {
     use viwo_record::cdr::CdrWriter;
     use viwo_record::compressed::{self as images, FramePairer, FrameView, ImageEncoder};
     use viwo_record::recorder::{channel_of, channels};
@@ -330,7 +369,7 @@ pub fn compress(input: &Path, out_dir: &Path, config: Option<&Path>) -> Result<(
 }
 
 /// `viwo log recover FILE`: the file and, when it has one, its camera twin.
-pub fn recover(path: &Path) -> Result<()> {
+fn recover(path: &Path) -> Result<()> {
     recover_one(path)?;
     if let Some(twin) = viwo_record::log::camera_twin(path).filter(|t| t.exists()) {
         recover_one(&twin)?;
@@ -361,376 +400,4 @@ fn recover_one(path: &Path) -> Result<()> {
         }
     }
     Ok(())
-}
-
-/// The native samples of a log, in log order.
-#[derive(Debug, Default)]
-pub struct Samples {
-    /// IMU samples.
-    pub imu: Vec<(u64, ImuSample)>,
-    /// Wheel samples.
-    pub wheel: Vec<(u64, WheelSample)>,
-    /// The live filter's output (`/odom_combined`): (stamp ns, position, quaternion xyzw).
-    pub odom: Vec<(u64, [f64; 3], [f64; 4])>,
-    /// The live SLAM's camera poses (`/viwo/visual_pose`): (stamp ns, position, xyzw).
-    pub visual: Vec<(u64, [f64; 3], [f64; 4])>,
-    /// The simulator's truth of the IMU samples (`/viwo/sim_truth`): `T_world_base`.
-    pub truth: Vec<(i64, nalgebra::Isometry3<f64>)>,
-    /// The camera topics.
-    pub camera: crate::replay_slam::CameraScan,
-}
-
-/// Reads the `/viwo/*` channels (every field of the bus samples) and `/odom_combined`.
-pub fn read_samples(log: &LogFile) -> Result<Samples> {
-    let path = log.path();
-    let mut s = Samples::default();
-    let mut bad = 0u64;
-    let (mut first_ns, mut last_ns) = (u64::MAX, 0u64);
-    let (n, clean) = log.for_each(|m| {
-        first_ns = first_ns.min(m.log_time_ns);
-        last_ns = last_ns.max(m.log_time_ns);
-        match m.topic {
-            "/viwo/imu" => match ros::decode_viwo_imu(m.data) {
-                Ok(v) => s.imu.push((m.log_time_ns, v)),
-                Err(_) => bad += 1,
-            },
-            "/viwo/wheel" => match ros::decode_viwo_wheel(m.data) {
-                Ok(v) => s.wheel.push((m.log_time_ns, v)),
-                Err(_) => bad += 1,
-            },
-            "/odom_combined" => match ros::decode_odometry_pose(m.data) {
-                Ok(v) => s.odom.push(v),
-                Err(_) => bad += 1,
-            },
-            "/viwo/visual_pose" => match ros::decode_visual_pose(m.data) {
-                Ok(v) => s.visual.push(v),
-                Err(_) => bad += 1,
-            },
-            "/viwo/sim_truth" => match ros::decode_truth(m.data) {
-                Ok(t) if t.device == viwo_bus::DeviceKind::Imu as u8 => {
-                    let pose = crate::replay_slam::truth_pose(&t);
-                    s.truth.push((t.t_true_ns as i64, pose));
-                }
-                Ok(_) => {}
-                Err(_) => bad += 1,
-            },
-            topic => s.camera.note(topic, m.data),
-        }
-    })?;
-    if n == 0 && !clean {
-        bail!(
-            "{}: not an MCAP log, or damaged from its first record",
-            path.display()
-        );
-    }
-    if !clean {
-        eprintln!(
-            "{}: cut short (a crash or a full disk?): using the {n} messages of its first \
-             {:.3} s (`viwo log recover` makes the file complete)",
-            path.display(),
-            last_ns.saturating_sub(first_ns) as f64 * 1e-9
-        );
-    }
-    bad += s.camera.bad;
-    if bad > 0 {
-        eprintln!(
-            "{}: {bad} messages could not be decoded and were skipped",
-            path.display()
-        );
-    }
-    Ok(s)
-}
-
-/// `viwo replay FILE`: publishes what the log's sensors published — IMU and wheel
-/// samples, camera frames and camera_info — back onto the bus at the recorded pace
-/// (× `rate`), optionally in a loop, so the daemon's consumers (a viwod without devices,
-/// `viwo echo|hz|snapshot`, other processes) see the run again. Samples keep their
-/// recorded stamps. One pass over the file per loop: frames are never all decoded at once.
-pub fn replay(
-    ns: &str,
-    path: &Path,
-    rate: f64,
-    looping: bool,
-    stop: Arc<AtomicBool>,
-) -> Result<()> {
-    use viwo_record::compressed::{self as images, topics};
-    if !(rate > 0.0 && rate.is_finite()) {
-        bail!("--rate must be > 0, got {rate}");
-    }
-    let log = LogFile::open(path)?;
-    let s = read_samples(&log)?;
-    let frames = s.camera.frames();
-    if s.imu.is_empty() && s.wheel.is_empty() && frames.is_empty() {
-        bail!(
-            "{}: no /viwo/imu, /viwo/wheel or camera messages to replay",
-            path.display()
-        );
-    }
-    let bus = Bus::open(&format!("viwo-replay-{}", std::process::id()), ns)?;
-    let imu_pub = bus.publisher::<ImuSample>()?;
-    let wheel_pub = bus.publisher::<WheelSample>()?;
-    let frame_pub = bus.publisher::<RgbdFrame>()?;
-    let info_pub = bus.publisher::<CameraInfo>()?;
-    // The camera's nominal rate, from the logged frames (camera_info does not log it).
-    let fps = match (frames.first(), frames.last()) {
-        (Some(a), Some(b)) if frames.len() > 1 && b > a => {
-            ((frames.len() - 1) as f64 / ((b - a) as f64 * 1e-9)) as f32
-        }
-        _ => 0.0,
-    };
-    let clock = MonotonicClock::new();
-    let mut pass = 0u64;
-    loop {
-        pass += 1;
-        let t_start = clock.now_ns();
-        let mut t_log0: Option<u64> = None;
-        let (mut n_imu, mut n_wheel, mut n_frames) = (0u64, 0u64, 0u64);
-        let mut pairer = viwo_record::compressed::FramePairer::new();
-        let mut bad_images = 0u64;
-        for m in log.messages()? {
-            if stop.load(Ordering::Relaxed) {
-                return Ok(());
-            }
-            let topic = m.topic();
-            let wanted = matches!(topic, "/viwo/imu" | "/viwo/wheel" | topics::CAMERA_INFO)
-                || images::plane_of(topic).is_some();
-            if !wanted {
-                continue;
-            }
-            let t = m.log_time_ns();
-            let t0 = *t_log0.get_or_insert(t);
-            clock.sleep_until_ns(t_start + (t.saturating_sub(t0) as f64 / rate) as u64);
-            // Messages the first pass could not decode were counted there; skip them.
-            match topic {
-                "/viwo/imu" => {
-                    if let Ok(v) = ros::decode_viwo_imu(m.data()) {
-                        imu_pub.publish(&v)?;
-                        n_imu += 1;
-                    }
-                }
-                "/viwo/wheel" => {
-                    if let Ok(v) = ros::decode_viwo_wheel(m.data()) {
-                        wheel_pub.publish(&v)?;
-                        n_wheel += 1;
-                    }
-                }
-                topics::CAMERA_INFO => {
-                    if let Ok(c) = ros::decode_camera_info(m.data()) {
-                        info_pub.publish(&CameraInfo { fps, ..c })?;
-                    }
-                }
-                _ => {
-                    let Some((w, h)) = frame_size(&s.camera) else {
-                        continue;
-                    };
-                    let tc = match pairer.push(topic, m.data(), w, h) {
-                        Ok(Some(t)) => t,
-                        Ok(None) => continue,
-                        Err(_) => {
-                            bad_images += 1;
-                            continue;
-                        }
-                    };
-                    n_frames += 1;
-                    frame_pub.publish_in_place(|f| {
-                        f.seq = n_frames;
-                        f.t_host_ns = tc;
-                        f.t_rx_ns = t;
-                        f.t_device_ns = tc;
-                        f.color_format = ColorFormat::Rgb8 as u32;
-                        f.depth_scale_m = ros::DEPTH_UNIT_M as f32;
-                        f.flags = RgbdFrame::HAS_COLOR | RgbdFrame::HAS_DEPTH;
-                        let (rgb, dep) = f.images_mut(w, h);
-                        rgb.copy_from_slice(&pairer.rgb()[..rgb.len()]);
-                        dep.copy_from_slice(&pairer.depth()[..dep.len()]);
-                    })?;
-                }
-            }
-        }
-        if bad_images > 0 {
-            eprintln!(
-                "{}: {bad_images} camera images could not be decoded and were skipped",
-                path.display()
-            );
-        }
-        eprintln!(
-            "replayed {n_imu} imu, {n_wheel} wheel samples and {n_frames} camera frames in {:.2} s, pass {pass}",
-            clock.secs_since(t_start)
-        );
-        if !looping {
-            return Ok(());
-        }
-    }
-}
-
-/// Width and height of the logged frames: camera_info's, if they fit a bus frame.
-fn frame_size(cam: &crate::replay_slam::CameraScan) -> Option<(u32, u32)> {
-    let c = cam.info.as_ref()?;
-    let fits = c.width > 0
-        && c.height > 0
-        && c.width as usize <= MAX_IMAGE_WIDTH
-        && c.height as usize <= MAX_IMAGE_HEIGHT;
-    fits.then_some((c.width, c.height))
-}
-
-/// What `viwo replay --pipeline` writes and runs.
-#[derive(Debug, Clone, Default)]
-pub struct PipelineArgs {
-    /// The daemon config whose [fusion], [slam] and [tf] to use.
-    pub config: Option<PathBuf>,
-    /// The filter output (odom frame, every IMU sample), TUM.
-    pub out: Option<PathBuf>,
-    /// The SLAM's `T_map_base` per camera frame, TUM.
-    pub slam_out: Option<PathBuf>,
-    /// Save the replayed SLAM map here.
-    pub map: Option<PathBuf>,
-    /// Only the filter, even when the log has camera frames.
-    pub no_slam: bool,
-}
-
-/// `viwo replay --pipeline FILE`: runs the daemon's filter over the log as fast as
-/// possible, deterministically (same input order every time: the log's), and compares
-/// with the live run's `/odom_combined` when the log has it. When the log has camera
-/// frames, then runs the SLAM ⇄ filter closed loop over them too
-/// ([`crate::replay_slam`]).
-pub fn pipeline(path: &Path, args: &PipelineArgs) -> Result<()> {
-    use viwod::{Config, Mode};
-    let log = LogFile::open(path)?;
-    let s = read_samples(&log)?;
-    let frames = s.camera.frames();
-    if s.imu.is_empty() {
-        bail!(
-            "{}: no /viwo/imu messages: nothing for the filter to run on",
-            path.display()
-        );
-    }
-    // A log of `viwod --sim` has the simulator's truth: its wheel geometry is [sim]'s.
-    let mode = if s.truth.is_empty() {
-        Mode::Hardware
-    } else {
-        Mode::Sim
-    };
-    let cfg = match &args.config {
-        Some(p) => Config::load(p, mode)?,
-        None => Config::default(),
-    };
-    let filter_cfg = cfg
-        .fusion_filter(mode)
-        .map_err(|e| anyhow::anyhow!("fusion config: {e}"))?;
-    let out = args.out.as_ref();
-    let mut filter = viwo_fusion::Fusion::new(&filter_cfg).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut events: Vec<(u64, u8, usize)> = s
-        .imu
-        .iter()
-        .enumerate()
-        .map(|(i, (t, _))| (*t, 1u8, i))
-        .chain(s.wheel.iter().enumerate().map(|(i, (t, _))| (*t, 0u8, i)))
-        .collect();
-    // log order; at equal log times wheels first, as the fusion thread drains them first
-    events.sort();
-    let bar = indicatif::ProgressBar::new(events.len() as u64);
-    let mut outputs: Vec<viwo_bus::Odometry> = Vec::with_capacity(s.imu.len());
-    for (k, (_, kind, i)) in events.iter().enumerate() {
-        if k % 10_000 == 0 {
-            bar.set_position(k as u64);
-        }
-        if *kind == 0 {
-            let _ = filter.push_wheel(&viwod::convert::wheel_input(&s.wheel[*i].1));
-        } else if let Ok(Some(o)) = filter.push_imu(&viwod::convert::imu_input(&s.imu[*i].1)) {
-            outputs.push(viwod::convert::odometry_msg(&o, outputs.len() as u64 + 1));
-        }
-    }
-    bar.finish_and_clear();
-    let mut digest = 0xcbf2_9ce4_8422_2325u64;
-    for o in &outputs {
-        for v in o.position_m.iter().chain(&o.orientation_xyzw) {
-            digest = (digest ^ v.to_bits()).wrapping_mul(0x0100_0000_01b3);
-        }
-    }
-    println!(
-        "pipeline: {} imu + {} wheel samples → {} outputs, digest {digest:016x}",
-        s.imu.len(),
-        s.wheel.len(),
-        outputs.len()
-    );
-    if let Some(out) = out {
-        let mut f = std::io::BufWriter::new(
-            std::fs::File::create(out)
-                .with_context(|| format!("cannot create {}", out.display()))?,
-        );
-        for o in &outputs {
-            let [x, y, z] = o.position_m;
-            let [qx, qy, qz, qw] = o.orientation_xyzw;
-            writeln!(
-                f,
-                "{:.9} {x:.9} {y:.9} {z:.9} {qx:.9} {qy:.9} {qz:.9} {qw:.9}",
-                o.t_host_ns as f64 / 1e9
-            )?;
-        }
-        println!("wrote {}", out.display());
-    }
-    if !s.odom.is_empty() {
-        let live: std::collections::HashMap<u64, ([f64; 3], [f64; 4])> =
-            s.odom.iter().map(|(t, p, q)| (*t, (*p, *q))).collect();
-        let (mut n, mut max_dp, mut max_da) = (0u64, 0.0f64, 0.0f64);
-        for o in &outputs {
-            if let Some((p, q)) = live.get(&o.t_host_ns) {
-                let dp = (0..3)
-                    .map(|i| (p[i] - o.position_m[i]).powi(2))
-                    .sum::<f64>()
-                    .sqrt();
-                let dot: f64 = (0..4)
-                    .map(|i| q[i] * o.orientation_xyzw[i])
-                    .sum::<f64>()
-                    .abs()
-                    .min(1.0);
-                max_dp = max_dp.max(dp);
-                max_da = max_da.max(2.0 * dot.acos());
-                n += 1;
-            }
-        }
-        println!(
-            "vs the live run: {n} common stamps, max position difference {:.6} m, max rotation difference {:.6}°{}",
-            max_dp,
-            max_da.to_degrees(),
-            if frames.is_empty() {
-                ""
-            } else {
-                " (the live filter also had the SLAM's poses; this replay of the filter alone has not)"
-            }
-        );
-    }
-    if frames.is_empty() || args.no_slam {
-        if !frames.is_empty() {
-            println!(
-                "slam: {} RGB-D frames in the log, not replayed (--no-slam)",
-                frames.len()
-            );
-        }
-        return Ok(());
-    }
-    let replay = crate::replay_slam::SlamReplay {
-        log: &log,
-        cfg: &cfg,
-        filter: filter_cfg,
-        imu: s
-            .imu
-            .iter()
-            .map(|(_, v)| viwod::convert::imu_input(v))
-            .collect(),
-        wheel: s
-            .wheel
-            .iter()
-            .map(|(_, v)| viwod::convert::wheel_input(v))
-            .collect(),
-        truth: s.truth,
-        live: s.visual,
-        slam_out: args.slam_out.as_ref(),
-        map: args.map.as_ref(),
-    };
-    replay.run(
-        s.camera.info.as_ref(),
-        frames,
-        &mut std::io::stdout().lock(),
-    )
 }

@@ -14,6 +14,27 @@ use viwo_slam::graph::EdgeKind;
 use viwo_slam::map;
 
 /// Arguments of `viwo map export`.
+/// `viwo map`.
+#[derive(Debug, clap::Subcommand)]
+pub enum MapCmd {
+    /// Nodes, links by kind, time span, camera, size (like `ros2 bag info`).
+    Info {
+        /// The map database.
+        #[arg(value_name = "MAP.db")]
+        map: PathBuf,
+    },
+    /// Dense cloud (PLY/PCD), occupancy grid (PNG + YAML), keyframe trajectory (TUM).
+    Export(ExportArgs),
+}
+
+/// `viwo map ...`.
+pub fn run(cmd: &MapCmd) -> Result<()> {
+    match cmd {
+        MapCmd::Info { map } => info(map),
+        MapCmd::Export(a) => export(a),
+    }
+}
+
 #[derive(Debug, Clone, clap::Args)]
 pub struct ExportArgs {
     /// The map database.
@@ -76,7 +97,7 @@ fn secs(t_ns: i64) -> String {
 }
 
 /// Runs `viwo map info`.
-pub fn info(path: &Path) -> Result<()> {
+fn info(path: &Path) -> Result<()> {
     let db = open(path)?;
     let clouds = db.node_clouds()?;
     let links = db.links()?;
@@ -203,7 +224,7 @@ fn grid_png(prefix: &Path) -> PathBuf {
 }
 
 /// Runs `viwo map export`.
-pub fn export(args: &ExportArgs) -> Result<()> {
+fn export(args: &ExportArgs) -> Result<()> {
     if args.ply.is_none() && args.pcd.is_none() && args.grid.is_none() && args.tum.is_none() {
         bail!("nothing to export: give --ply, --pcd, --grid and/or --tum");
     }

@@ -11,6 +11,17 @@ use viwo_bus::{Bus, RgbdFrame};
 use viwo_core::time::{Clock, MonotonicClock};
 use viwo_sim::image_io::{PngSpeed, depth_to_colormap_png, depth_to_png, rgb_to_png};
 
+/// `viwo snapshot`.
+#[derive(Debug, clap::Args)]
+pub struct SnapshotArgs {
+    /// Color image file; depth goes next to it (`<name>_depth.png`, `<name>_depth16.png`).
+    #[arg(long, default_value = "frame.png")]
+    out: PathBuf,
+    /// Wait this long for a frame, s.
+    #[arg(long, default_value_t = 5.0)]
+    timeout: f64,
+}
+
 /// `<stem><suffix>.png` next to `out`.
 fn sibling(out: &Path, suffix: &str) -> PathBuf {
     let stem = out
@@ -21,7 +32,8 @@ fn sibling(out: &Path, suffix: &str) -> PathBuf {
 }
 
 /// Waits up to `timeout_s` for a frame and writes the three images.
-pub fn run(ns: &str, out: &Path, timeout_s: f64) -> Result<()> {
+pub fn run(ns: &str, args: &SnapshotArgs) -> Result<()> {
+    let (out, timeout_s) = (args.out.as_path(), args.timeout);
     let clock = MonotonicClock::new();
     let bus = Bus::open(&format!("viwo-snapshot-{}", std::process::id()), ns)?;
     let sub = bus.subscriber::<RgbdFrame>()?;
