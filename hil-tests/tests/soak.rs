@@ -1,11 +1,11 @@
 //! A short soak of `viwod --sim` at its defaults through `viwo soak`, across the first
 //! return to the start (61 s), where the map used to jump and the error went to metres:
-//! per-minute bounds on the SLAM's error (0.10 m mean, 0.30 m max, aligned on the first
-//! minute only) and on the fused pose in the map (0.10 m mean); the rates, ages, RSS and
-//! CPU printed, not asserted (the machine is shared). The endurance target of 0.05 m mean
-//! per minute for the SLAM is not asserted yet: measured 0.033–0.060 m here (the first
-//! lap's drift before its loop closes). The long soaks (30 min, three trajectories) are
-//! run by hand: `viwo soak --duration 1800 --log-dir DIR --out DIR`.
+//! the endurance acceptance's per-minute bounds on the SLAM's error (0.05 m mean, 0.15 m
+//! max, aligned on the first minute only) and on the fused pose in the map (0.10 m
+//! mean); the rates, ages, RSS and CPU printed, not asserted (the machine is shared).
+//! Measured here on 2f48e01: SLAM 0.0055 / 0.0058 / 0.0062 m mean and at most 0.0179 m
+//! in the three rows, fused at most 0.0056 m mean. The long soaks (30 min, three
+//! trajectories) are run by hand: `viwo soak --duration 1800 --log-dir DIR --out DIR`.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a panic is the failure report
 
@@ -29,9 +29,9 @@ fn two_and_a_half_minutes_of_viwod_sim_stay_on_the_map_across_the_first_loop() {
             "--viwod",
             viwod.to_str().unwrap(),
             "--max-slam-mean",
-            "0.10",
+            "0.05",
             "--max-slam-max",
-            "0.30",
+            "0.15",
             "--max-fused-mean",
             "0.10",
             "--out",
