@@ -1,7 +1,7 @@
 //! The topic table: one line per topic. From it come the `Topic` constants, [`TOPICS`],
 //! each message type's [`Message`] impl, and the name → type dispatch the tools use
 //! ([`with_topic`], [`for_each_topic`]): a new topic is one line here plus its struct in
-//! `messages.rs`, and `viwo topics/echo/hz/delay` and the field log know it.
+//! `messages.rs`, and `viwo topics|echo|hz` and the field log know it.
 
 use std::fmt::Debug;
 
