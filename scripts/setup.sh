@@ -28,6 +28,8 @@ if [ "$run_only" = 0 ]; then
     # open3d's pybind module links these at import even headless (found with `ldd` on
     # open3d/libOpen3D.so and pybind*.so; the rest it links is in every Debian base)
     apt_pkgs+=(libgl1 libegl1 libx11-6 libxcb1 libusb-1.0-0 libudev1)
+    # iproute2: `ip link set lo up` in the network namespace of the ROS 2 test
+    apt_pkgs+=(iproute2)
 fi
 missing=()
 for p in "${apt_pkgs[@]}"; do
@@ -72,5 +74,16 @@ done
 if [ "${#need[@]}" -gt 0 ]; then
     echo "setup: pip installing ${need[*]}"
     "$venv/bin/python" -m pip install -q --disable-pip-version-check "${need[@]}"
+fi
+# ROS 2 Jazzy from PyPI (rclpy with Fast DDS and the message packages) for the ROS 2
+# interop test, in a venv of its own: the wheels install a .pth hook that would reach
+# into every other tool of the main venv.
+ros_venv=target/ros2-venv
+[ -x "$ros_venv/bin/python" ] || python3 -m venv "$ros_venv"
+if ! "$ros_venv/bin/python" -c "import rclpy, nav_msgs.msg, sensor_msgs.msg, geometry_msgs.msg, diagnostic_msgs.msg" 2>/dev/null; then
+    echo "setup: pip installing ROS 2 Jazzy (rclpy, nav/sensor/geometry/diagnostic msgs) into $ros_venv"
+    "$ros_venv/bin/python" -m pip install -q --disable-pip-version-check \
+        "ros-rclpy[fastrtps]==7.1.6" ros-nav-msgs==5.3.6 ros-sensor-msgs==5.3.6 \
+        ros-geometry-msgs==5.3.6 ros-diagnostic-msgs==5.3.6
 fi
 echo "setup: done"

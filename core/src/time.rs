@@ -89,6 +89,24 @@ fn monotonic_now_ns() -> u64 {
     ts.tv_sec as u64 * NS_PER_S + ts.tv_nsec as u64
 }
 
+/// `CLOCK_REALTIME − CLOCK_MONOTONIC` now, ns: the offset that turns a host stamp into
+/// system time for consumers that want it (ROS 2 stamps messages in system time). Read
+/// once and kept, so translated stamps keep the monotonic spacing when NTP steps the
+/// wall clock.
+pub fn realtime_offset_ns() -> i64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    let mono = monotonic_now_ns() as i64;
+    // SAFETY: as in `monotonic_now_ns`; CLOCK_REALTIME always exists on Linux.
+    unsafe {
+        libc::clock_gettime(libc::CLOCK_REALTIME, &mut ts);
+    }
+    let real = ts.tv_sec * NS_PER_S as i64 + ts.tv_nsec;
+    real - mono
+}
+
 /// The wall clock (Unix time, s): only for naming things people read (log files), never
 /// for stamps or durations, which use the monotonic [`Clock`].
 #[allow(clippy::disallowed_methods)]

@@ -44,6 +44,8 @@ pub struct Config {
     pub realtime: crate::realtime::RealtimeConfig,
     /// The SLAM thread (runs when the camera does).
     pub slam: viwo_slam::SlamConfig,
+    /// The ROS 2 side (off unless `enabled` or `viwod --ros2`).
+    pub ros2: viwo_ros2::Ros2Settings,
 }
 
 /// `[fusion]`: the filter's own settings plus whether the daemon runs it.
@@ -460,6 +462,7 @@ impl Config {
             nested.extend(self.camera.problems());
         }
         nested.extend(self.slam.validate().into_iter().map(|p| p.under("slam")));
+        nested.extend(self.ros2.problems("ros2"));
         for p in nested {
             bad(&p.key, p.message);
         }

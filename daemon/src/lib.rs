@@ -8,6 +8,7 @@ pub mod convert;
 pub mod fusion_thread;
 pub mod notify;
 pub mod realtime;
+pub mod ros2_thread;
 pub mod run;
 pub mod runner;
 pub mod sim_camera;

@@ -30,6 +30,10 @@ struct Args {
     /// With --sim: no synthetic camera (it costs about a core at 30 fps).
     #[arg(long)]
     no_camera: bool,
+    /// Publish odometry, TF, IMU and diagnostics to ROS 2 and take /cmd_vel (`[ros2]`
+    /// enabled; DDS, no ROS installation needed).
+    #[arg(long)]
+    ros2: bool,
     /// Read no devices: run the filter and the SLAM on the IMU, wheel and camera topics
     /// another process publishes, e.g. `viwo replay LOG` (the built-in defaults are used
     /// when no config is given).
@@ -68,6 +72,13 @@ fn init_logging(filter: Option<&str>) {
         .map(String::from)
         .or_else(|| std::env::var("RUST_LOG").ok())
         .unwrap_or_else(|| "info".to_string());
+    // RustDDS (the ros2 thread's DDS) warns about every locator it cannot use, e.g. the
+    // multicast group on a loopback-only host: its errors only, unless asked for by name.
+    let filter = if filter.contains("rustdds") {
+        filter
+    } else {
+        format!("{filter},rustdds=error,ros2_client=error")
+    };
     let env = tracing_subscriber::EnvFilter::try_new(&filter)
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     tracing_subscriber::fmt()
@@ -101,6 +112,9 @@ fn main() -> ExitCode {
     }
     if args.no_camera {
         cfg.sim.camera_enabled = false;
+    }
+    if args.ros2 {
+        cfg.ros2.enabled = true;
     }
     if let Some(p) = &path {
         tracing::info!(config = %p.display(), "configuration loaded");

@@ -317,6 +317,9 @@ fn spawn_components(
         let readout = sim.is_some().then_some(cfg.sim.camera.readout_s);
         threads.push(spawn_slam(cfg, readout, spawner)?);
     }
+    if cfg.ros2.enabled {
+        threads.push(spawn_ros2(cfg, mode, spawner)?);
+    }
     tracing::info!(
         namespace = %cfg.bus.namespace,
         mode = ?mode,
@@ -365,6 +368,19 @@ fn spawn_fusion(cfg: &Config, mode: Mode, spawner: &Spawner) -> Result<Running, 
     let filter = cfg.fusion_filter(mode)?;
     spawner.spawn_component("fusion", Some("fusion"), move |cx| {
         crate::fusion_thread::FusionThread::new(cx.bus, &filter, cx.clock.clone())
+            .map_err(|e| e.to_string())
+    })
+}
+
+fn spawn_ros2(cfg: &Config, mode: Mode, spawner: &Spawner) -> Result<Running, StartError> {
+    let wheel = cfg.fusion_filter(mode)?.wheel;
+    let geometry = crate::ros2_thread::WheelGeometry {
+        radius_m: wheel.wheel_radius_m,
+        track_m: wheel.track_width_m,
+    };
+    let settings = cfg.ros2.clone();
+    spawner.spawn_component("ros2", None, move |cx| {
+        crate::ros2_thread::Ros2Thread::new(cx.bus, &settings, geometry, cx.clock.clone())
             .map_err(|e| e.to_string())
     })
 }

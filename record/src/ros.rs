@@ -383,11 +383,19 @@ pub fn decode_truth(b: &[u8]) -> Result<SimTruth, CdrError> {
 
 /// `tf2_msgs/TFMessage` with one transform.
 pub fn encode_tf(m: &TransformMsg, w: &mut CdrWriter) {
-    w.seq_len(1);
-    w.header(m.t_ns, m.parent.as_str());
-    w.string(m.child.as_str());
-    w.f64s(&m.translation_m);
-    w.f64s(&m.rotation_xyzw);
+    encode_tfs(std::slice::from_ref(m), w);
+}
+
+/// `tf2_msgs/TFMessage` with every transform of `all` (`/tf_static` sends the whole
+/// mount table in one latched message, as tf2's static broadcaster does).
+pub fn encode_tfs(all: &[TransformMsg], w: &mut CdrWriter) {
+    w.seq_len(all.len());
+    for m in all {
+        w.header(m.t_ns, m.parent.as_str());
+        w.string(m.child.as_str());
+        w.f64s(&m.translation_m);
+        w.f64s(&m.rotation_xyzw);
+    }
 }
 
 /// The transform inside a static or dynamic wrapper.

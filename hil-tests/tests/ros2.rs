@@ -1,0 +1,304 @@
+//! `viwod --sim --ros2` against real ROS 2: an rclpy node (the PyPI Jazzy wheels, Fast
+//! DDS; `hil-tests/ros2/probe.py`) receives `/odom`, sees `/tf`, `/tf_static`,
+//! `/imu/data` and `/diagnostics` with their types and QoS, and drives the simulated
+//! robot through `/cmd_vel`.
+//!
+//! DDS discovery multicasts, so viwod and the rclpy node both run inside a network
+//! namespace of their own with only loopback up (`unshare --net`), with
+//! `ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST` and a test-unique `ROS_DOMAIN_ID`: nothing
+//! leaves 127.0.0.0/8. The bus is shared memory, so this test reads `odom_combined` and
+//! `wheel_cmd_fate` from outside the namespace and compares.
+//!
+//! Needs root (for the namespace) and the venv of `scripts/setup.sh`
+//! (`target/ros2-venv`, or `$VIWO_ROS2_PYTHON`); skipped without them unless
+//! `VIWO_REQUIRE_CROSSCHECK=1` (the test command).
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a panic is the failure report
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+use viwo_hil_tests::{bin, namespace};
+
+fn require() -> bool {
+    std::env::var_os("VIWO_REQUIRE_CROSSCHECK").is_some()
+}
+
+fn skip(why: &str) {
+    assert!(
+        !require(),
+        "VIWO_REQUIRE_CROSSCHECK=1 but the ROS 2 test cannot run: {why}"
+    );
+    println!("skipped: {why}");
+}
+
+/// The Python with rclpy and the message packages.
+fn ros2_python() -> Option<PathBuf> {
+    let py = std::env::var_os("VIWO_ROS2_PYTHON").map_or_else(
+        || {
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../target/ros2-venv/bin/python")
+                .to_path_buf()
+        },
+        PathBuf::from,
+    );
+    let ok = Command::new(&py)
+        .args([
+            "-c",
+            "import rclpy, nav_msgs.msg, sensor_msgs.msg, geometry_msgs.msg, diagnostic_msgs.msg",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    ok.then_some(py)
+}
+
+fn netns_works() -> bool {
+    Command::new("unshare")
+        .args([
+            "--net",
+            "sh",
+            "-c",
+            "ip link set lo up && ip -o link | wc -l",
+        ])
+        .output()
+        .is_ok_and(|o| o.status.success() && String::from_utf8_lossy(&o.stdout).trim() == "1")
+}
+
+/// `viwo echo TOPIC` in the background, outside the namespace.
+fn echo(ns: &str, topic: &str, out: &Path) -> std::process::Child {
+    Command::new(bin("viwo"))
+        .args(["--namespace", ns, "echo", topic])
+        .stdin(Stdio::null())
+        .stdout(std::fs::File::create(out).unwrap())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+fn json_lines(p: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(p)
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
+
+#[test]
+fn nav2_gets_odometry_tf_imu_and_diagnostics_and_drives_through_cmd_vel() {
+    let Some(py) = ros2_python() else {
+        return skip("no rclpy (scripts/setup.sh makes target/ros2-venv)");
+    };
+    if !netns_works() {
+        return skip("cannot make a network namespace with only loopback (needs root)");
+    }
+    let ns = namespace("ros2");
+    let domain = (10 + std::process::id() % 200).to_string();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (odom_bus, fates_bus) = (d.join("odom_bus.jsonl"), d.join("fates.jsonl"));
+    let mut echoes = [
+        echo(&ns, "odom_combined", &odom_bus),
+        echo(&ns, "wheel_cmd_fate", &fates_bus),
+    ];
+    let probe = Path::new(env!("CARGO_MANIFEST_DIR")).join("ros2/probe.py");
+    let out = d.join("probe.json");
+    let log = d.join("viwod.log");
+    // viwod and the probe in one namespace; viwod stopped (SIGINT) once the probe is done
+    let script = r#"set -e
+ip link set lo up
+"$VIWOD" --sim --no-camera --ros2 --namespace "$NS" 2> "$LOG" &
+pid=$!
+"$PY" "$PROBE" "$OUT" --listen 10 --cmd-vel-s 3 --linear 0.3 --angular 0.5
+sleep 2
+kill -INT $pid
+wait $pid
+"#;
+    let st = Command::new("unshare")
+        .args(["--net", "sh", "-c", script])
+        .env("VIWOD", bin("viwod"))
+        .env("NS", &ns)
+        .env("LOG", &log)
+        .env("PY", &py)
+        .env("PROBE", &probe)
+        .env("OUT", &out)
+        .env("ROS_DOMAIN_ID", &domain)
+        .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        .env("RUST_LOG", "info")
+        .stdin(Stdio::null())
+        .status()
+        .unwrap();
+    for e in &mut echoes {
+        let _ = e.kill();
+        let _ = e.wait();
+    }
+    let viwod_log = std::fs::read_to_string(&log).unwrap_or_default();
+    let tail = || {
+        viwod_log
+            .lines()
+            .rev()
+            .take(30)
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    assert!(
+        st.success(),
+        "viwod or the probe failed ({st:?}); viwod log:\n{}",
+        tail()
+    );
+    let p: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+
+    // --- /odom: rate and values against the bus --------------------------------------
+    let offset: i128 = viwod_log
+        .lines()
+        .find_map(|l| {
+            let rest = l.split("stamps are CLOCK_MONOTONIC + ").nth(1)?;
+            rest.split_whitespace().next()?.parse().ok()
+        })
+        .unwrap_or_else(|| panic!("no stamp offset in the viwod log:\n{}", tail()));
+    let odom = p["odom"].as_array().unwrap();
+    let rx: Vec<f64> = odom.iter().map(|o| o[0].as_f64().unwrap()).collect();
+    let span = rx.last().unwrap() - rx.first().unwrap();
+    let rate = (odom.len() - 1) as f64 / span;
+    println!(
+        "/odom: {} messages in {span:.2} s = {rate:.2} Hz (first after {:.1} s)",
+        odom.len(),
+        p["first_odom_after_s"]
+    );
+    assert!(span > 9.0, "/odom for {span:.2} s only");
+    assert!(rate >= 49.0, "/odom at {rate:.2} Hz, configured 50");
+    let bus: std::collections::HashMap<u64, serde_json::Value> = json_lines(&odom_bus)
+        .into_iter()
+        .map(|v| (v["t_host_ns"].as_u64().unwrap(), v))
+        .collect();
+    let mut matched = 0;
+    for o in odom {
+        assert_eq!(o[3], "odom");
+        assert_eq!(o[4], "base_link");
+        let ros_ns =
+            o[1].as_i64().unwrap() as i128 * 1_000_000_000 + o[2].as_i64().unwrap() as i128;
+        let host = (ros_ns - offset) as u64;
+        let Some(b) = bus.get(&host) else { continue };
+        matched += 1;
+        let pos = b["position_m"].as_array().unwrap();
+        let q = b["orientation_xyzw"].as_array().unwrap();
+        for (i, v) in pos.iter().chain(q).enumerate() {
+            let ros = o[5 + i].as_f64().unwrap();
+            assert!(
+                (ros - v.as_f64().unwrap()).abs() <= 1e-9,
+                "field {i} at {host}: ROS {ros} vs bus {v}"
+            );
+        }
+    }
+    println!(
+        "/odom: {matched} of {} matched a bus odom_combined stamp exactly",
+        odom.len()
+    );
+    // the bus reader starts before viwod and runs past the probe: every message matches
+    assert_eq!(matched, odom.len(), "ROS /odom stamps not on the bus");
+
+    // --- the graph: types and QoS -----------------------------------------------------
+    let topics = &p["topics"];
+    for (t, ty) in [
+        ("/odom", "nav_msgs/msg/Odometry"),
+        ("/tf", "tf2_msgs/msg/TFMessage"),
+        ("/tf_static", "tf2_msgs/msg/TFMessage"),
+        ("/imu/data", "sensor_msgs/msg/Imu"),
+        ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
+        ("/cmd_vel", "geometry_msgs/msg/Twist"),
+    ] {
+        assert!(
+            topics[t]
+                .as_array()
+                .is_some_and(|a| a.iter().any(|x| x == ty)),
+            "{t} is not {ty} in the graph: {topics}"
+        );
+    }
+    let durability = |t: &str| {
+        p["qos"][t][0]["durability"]
+            .as_str()
+            .unwrap_or("")
+            .to_string()
+    };
+    assert_eq!(durability("/tf_static"), "TRANSIENT_LOCAL", "{}", p["qos"]);
+    assert_eq!(durability("/odom"), "VOLATILE", "{}", p["qos"]);
+    assert_eq!(
+        p["qos"]["/odom"][0]["reliability"], "RELIABLE",
+        "{}",
+        p["qos"]
+    );
+    println!(
+        "/imu/data {} messages, /diagnostics {} in the probe's run",
+        p["imu"], p["diagnostics"]
+    );
+    assert!(p["imu"].as_u64().unwrap() > 1000, "/imu/data: {}", p["imu"]);
+    assert!(
+        p["diagnostics"].as_u64().unwrap() >= 5,
+        "/diagnostics: {}",
+        p["diagnostics"]
+    );
+
+    // --- /cmd_vel → wheel commands → the simulated MCU ----------------------------------
+    // viwod --sim turns twists into wheel speeds with the simulated robot's geometry
+    let sim = viwo_sim::stm32::Stm32SimConfig::default();
+    let (r, track) = (sim.wheel_radius_m, sim.track_width_m);
+    let want = [(0.3 - 0.5 * track / 2.0) / r, (0.3 + 0.5 * track / 2.0) / r];
+    let fates: Vec<serde_json::Value> = json_lines(&fates_bus)
+        .into_iter()
+        // the `/cmd_vel` source id of viwod's ros2 thread ("ROS2")
+        .filter(|f| f["source"] == 0x524f_5332)
+        .collect();
+    let sent = p["cmd_vel_sent"].as_array().unwrap().len();
+    println!(
+        "/cmd_vel: {sent} sent, {} wheel commands with a fate; wanted {want:.3?} rad/s",
+        fates.len()
+    );
+    assert!(sent >= 25, "probe sent {sent} /cmd_vel");
+    assert_eq!(
+        fates.len(),
+        sent,
+        "a /cmd_vel without its wheel command (or fate)"
+    );
+    for f in &fates {
+        let got = [
+            f["left_rad_s"].as_f64().unwrap(),
+            f["right_rad_s"].as_f64().unwrap(),
+        ];
+        for k in 0..2 {
+            assert!(
+                (got[k] - want[k]).abs() < 1e-5,
+                "wheel {k}: {got:?} vs {want:?}"
+            );
+        }
+    }
+    let last = fates.last().unwrap();
+    assert_eq!(last["fate"], 0, "last /cmd_vel not forwarded: {last}");
+    let sent_mrad = [
+        last["sent_left_mrad_s"].as_f64().unwrap(),
+        last["sent_right_mrad_s"].as_f64().unwrap(),
+    ];
+    for k in 0..2 {
+        assert!(
+            (sent_mrad[k] / 1e3 - want[k]).abs() < 2e-3,
+            "set-point {k} at the MCU {:.3} vs {:.3} rad/s",
+            sent_mrad[k] / 1e3,
+            want[k]
+        );
+    }
+    // the MCU's Heartbeat: driving (2) while commanded, idle (1) again after the TTL
+    let states: Vec<&str> = viwod_log
+        .lines()
+        .filter(|l| l.contains("wheel streaming"))
+        .filter_map(|l| l.split(" mcu ").nth(1)?.split_whitespace().next())
+        .collect();
+    println!("MCU states in the status lines: {states:?}");
+    let driving = states.iter().position(|s| *s == "2");
+    assert!(driving.is_some(), "the MCU never drove: {states:?}");
+    assert_eq!(
+        states.last(),
+        Some(&"1"),
+        "the MCU did not stop after /cmd_vel ended: {states:?}"
+    );
+}
