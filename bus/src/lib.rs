@@ -103,6 +103,23 @@ impl Bus {
         })
     }
 
+    /// Opens the daemon's connection, before any other of its threads. It first removes
+    /// the service files that processes which died had begun and never finished
+    /// ([`abandoned_services`]): iceoryx2 removes a dead process's node and ports when
+    /// the next node is created, but not these, so a daemon killed while it was creating
+    /// its services (SIGKILL, or `systemctl restart` during an automatic restart) made
+    /// every later start fail with `HangsInCreation`, or hang.
+    pub fn open_as_owner(node_name: &str, namespace: &str) -> Result<Self, BusError> {
+        let removed = abandoned_services(ipc_config()?, std::time::Duration::from_secs(1));
+        if !removed.is_empty() {
+            tracing::warn!(
+                files = ?removed,
+                "bus: removed service files a process that died had begun and not finished"
+            );
+        }
+        Self::open(node_name, namespace)
+    }
+
     /// The namespace.
     pub fn namespace(&self) -> &str {
         &self.namespace
@@ -115,6 +132,86 @@ impl Bus {
 }
 
 /// The full service name of `topic` in `namespace`.
+/// Removes the service files a creator began and never finished, and returns their
+/// names. iceoryx2 marks a file being set up by its permissions (`iceoryx2-cal`): a
+/// static service file (`<ipc dir>/services/*.service`) is read-write for its owner until
+/// the service is set up and read-only after; a dynamic storage in `/dev/shm` (a service's
+/// `.dynamic` config, an event's `.event_mgmt`) is write-only until initialized. A
+/// creation takes milliseconds, so a file still so marked `min_age` after it was written
+/// belongs to a creator that died (SIGKILL mid-start). Nobody can open such a service,
+/// and opening a zero-sized write-only dynamic config waits forever in iceoryx2 0.10
+/// (every process's node creation runs into it while cleaning up dead nodes). A file
+/// younger than `min_age` is looked at again once it is that old (a live creator has
+/// finished it by then). Only the daemon calls this, at its start; only files with this
+/// user's prefix are touched.
+pub fn abandoned_services(
+    cfg: &iceoryx2::config::Config,
+    min_age: std::time::Duration,
+) -> Vec<String> {
+    use std::os::unix::fs::PermissionsExt;
+    let prefix = cfg.global.prefix.to_string();
+    let static_dir = std::path::PathBuf::from(cfg.global.service_dir().to_string());
+    let static_suffix = cfg.global.service.static_config_storage_suffix.to_string();
+    // (directory, name suffixes, the mode of a file being set up)
+    let places: [(std::path::PathBuf, Vec<String>, u32); 2] = [
+        (static_dir, vec![static_suffix], 0o600),
+        (
+            std::path::PathBuf::from("/dev/shm"),
+            vec![
+                cfg.global.service.dynamic_config_storage_suffix.to_string(),
+                format!("{}_mgmt", cfg.global.service.event_connection_suffix),
+            ],
+            0o200,
+        ),
+    ];
+    // (path, age) of every file still being set up
+    let unfinished = || -> Vec<(std::path::PathBuf, std::time::Duration)> {
+        let mut out = Vec::new();
+        for (dir, suffixes, mode) in &places {
+            let Ok(entries) = std::fs::read_dir(dir) else {
+                continue;
+            };
+            for e in entries.flatten() {
+                let n = e.file_name();
+                let n = n.to_string_lossy();
+                if !(n.starts_with(&prefix) && suffixes.iter().any(|s| n.ends_with(s.as_str()))) {
+                    continue;
+                }
+                let Ok(md) = e.metadata() else { continue };
+                if !(md.is_file() && md.permissions().mode() & 0o777 == *mode) {
+                    continue;
+                }
+                let age = md
+                    .modified()
+                    .ok()
+                    .and_then(|t| t.elapsed().ok())
+                    .unwrap_or_default();
+                out.push((e.path(), age));
+            }
+        }
+        out
+    };
+    let mut found = unfinished();
+    if let Some(youngest) = found.iter().map(|(_, a)| *a).min()
+        && youngest < min_age
+    {
+        std::thread::sleep(min_age - youngest);
+        found = unfinished();
+    }
+    let mut out = Vec::new();
+    for (path, age) in found {
+        if age >= min_age && std::fs::remove_file(&path).is_ok() {
+            out.push(
+                path.file_name()
+                    .unwrap_or_default()
+                    .to_string_lossy()
+                    .into_owned(),
+            );
+        }
+    }
+    out
+}
+
 pub fn service_name(namespace: &str, topic: &Topic) -> String {
     format!("{namespace}/{}", topic.name)
 }

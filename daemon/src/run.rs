@@ -64,7 +64,7 @@ pub fn run(
 ) -> Result<RunSummary, StartError> {
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
     let t_start = clock.now_ns();
-    let bus = Bus::open("viwod", &cfg.bus.namespace)?;
+    let bus = Bus::open_as_owner("viwod", &cfg.bus.namespace)?;
     let health_sub = bus.subscriber::<DeviceHealth>()?;
     let system_pub = bus.publisher::<SystemHealth>()?;
     let sim = match mode {

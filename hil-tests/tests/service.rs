@@ -232,3 +232,61 @@ fn runs_as_an_unprivileged_user_with_iceoryx2_working() {
         .unwrap();
     assert_eq!(String::from_utf8_lossy(&owner.stdout).trim(), "nobody");
 }
+
+/// A daemon killed while it creates its bus services (SIGKILL at any moment of its start;
+/// under systemd, a `systemctl restart` during an automatic restart) must not stop later
+/// starts: the next daemon removes the service files the dead one began and never
+/// finished. Before the fix, a kill inside that window (tens of ms wide) made every later
+/// start fail with `HangsInCreation`: kills every 10 ms over the first 240 ms, each
+/// followed by a start that must run and stop cleanly, hit it. A start that does not come
+/// up in 20 s is killed and started again, as systemd's start timeout would (counted and
+/// printed; seen about once in 240 kills here), and that start must come up.
+#[test]
+fn a_daemon_killed_while_starting_does_not_block_the_next_start() {
+    use std::time::Duration;
+    use viwo_hil_tests::Daemon;
+    let ns = namespace("killed-start");
+    let (mut cleaned, mut hung) = (0, 0);
+    for delay_ms in (0..24).map(|i| 10 * i) {
+        let mut first = Daemon::spawn(&["--sim", "--no-camera"], &ns);
+        std::thread::sleep(Duration::from_millis(delay_ms));
+        first.signal(libc::SIGKILL);
+        assert!(first.wait_exit(Duration::from_secs(5)).is_some());
+        let mut next = Daemon::spawn(&["--sim", "--no-camera"], &ns);
+        if next
+            .wait_for_line("viwod running", Duration::from_secs(20))
+            .is_none()
+        {
+            hung += 1;
+            println!(
+                "killed {delay_ms} ms into its start: the next start did not come up in 20 s:\n{}",
+                next.lines().join("\n")
+            );
+            next.signal(libc::SIGKILL);
+            let _ = next.wait_exit(Duration::from_secs(5));
+            next = Daemon::spawn(&["--sim", "--no-camera"], &ns);
+            assert!(
+                next.wait_for_line("viwod running", Duration::from_secs(20))
+                    .is_some(),
+                "killed {delay_ms} ms into its start, viwod did not start again:\n{}",
+                next.lines().join("\n")
+            );
+        }
+        next.signal(libc::SIGINT);
+        let (st, _) = next
+            .wait_exit(Duration::from_secs(15))
+            .expect("viwod did not stop on SIGINT");
+        assert!(st.success(), "after a kill at {delay_ms} ms: {st:?}");
+        if next
+            .lines()
+            .iter()
+            .any(|l| l.contains("removed service files a process that died"))
+        {
+            cleaned += 1;
+        }
+    }
+    println!(
+        "24 kills 0-230 ms into the start: every later start ran and stopped cleanly \
+         ({cleaned} removed files a killed daemon had begun, {hung} hung and were started again)"
+    );
+}

@@ -207,7 +207,13 @@ fn vm_stage_viwod_under_systemd_as_pid_1() {
         "watchdog: restarted {} s after the restart with --debug-hang imu:3",
         o.text("watchdog.s").trim()
     );
-    o.ok("restart");
+    assert_eq!(
+        o.rc("restart"),
+        0,
+        "{}\n--- journal\n{}",
+        o.both("restart"),
+        o.text("restart.journal")
+    );
     let (again_hz, _, _) = o.hz("restarted_imu");
     assert!(again_hz > 150.0, "imu after the restart: {again_hz} Hz");
 

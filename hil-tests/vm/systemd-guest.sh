@@ -106,7 +106,10 @@ rm /etc/systemd/system/viwod.service.d/hil-hang.conf
 systemctl daemon-reload
 journalctl -u viwod -b --no-pager > "$out/watchdog.journal" 2>&1
 result watchdog 0 "$(cat "$out/watchdog.s")"
+# right after the automatic restart: the instance it started (still with the hang) is
+# being set up, and this restart kills it mid-start; the next start must still come up
 capture restart systemctl restart viwod
+journalctl -u viwod -b --no-pager -o cat > "$out/restart.journal" 2>&1
 sleep 2
 capture restarted_imu runuser -u alice -- viwo hz imu --duration 3
 show restarted
