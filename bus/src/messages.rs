@@ -764,6 +764,83 @@ impl Serialize for RgbdFrame {
     }
 }
 
+/// Most cells a [`MapGrid`] carries (1024 × 1024: 51 m square at 5 cm). A larger map is
+/// sent at a coarser cell size (an integer multiple, [`MapGrid::coarsen`]).
+pub const MAX_MAP_CELLS: usize = 1024 * 1024;
+
+/// The SLAM's 2D occupancy grid in the map frame (ROS `nav_msgs/OccupancyGrid` cell
+/// values: −1 unknown, 0 free, 100 occupied), row-major from the cell at `origin`
+/// (row = y). Rebuilt from the keyframes at their optimized poses (≤ 1 Hz, only when
+/// the map changed) and written in place; the topic keeps the newest for late
+/// subscribers.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("viwo::MapGrid")]
+pub struct MapGrid {
+    /// Publisher's counter.
+    pub seq: u64,
+    /// Host time of the newest keyframe in it, ns.
+    pub t_host_ns: u64,
+    /// Map coordinates of the outer corner of cell (0, 0), m.
+    pub origin_m: [f64; 2],
+    /// Cell size, m.
+    pub resolution_m: f64,
+    /// Cells along x (≤ 1024 unless the other side is shorter).
+    pub width: u32,
+    /// Cells along y; `width * height` ≤ [`MAX_MAP_CELLS`].
+    pub height: u32,
+    /// Source cells per cell side: 1 unless the map had to be coarsened to fit.
+    pub coarsen: u32,
+    /// Keyframes the grid was built from.
+    pub keyframes: u32,
+    /// Cells, `width * height` used.
+    pub cells: [i8; MAX_MAP_CELLS],
+}
+
+impl MapGrid {
+    /// Cell value: never observed.
+    pub const UNKNOWN: i8 = -1;
+    /// Cell value: observed free.
+    pub const FREE: i8 = 0;
+    /// Cell value: occupied.
+    pub const OCCUPIED: i8 = 100;
+
+    /// The cells in use.
+    pub fn used(&self) -> &[i8] {
+        let n = (self.width as usize * self.height as usize).min(MAX_MAP_CELLS);
+        &self.cells[..n]
+    }
+
+    /// Counts of (free, occupied) cells.
+    pub fn counts(&self) -> (usize, usize) {
+        let c = self.used();
+        (
+            c.iter().filter(|&&v| v == Self::FREE).count(),
+            c.iter().filter(|&&v| v == Self::OCCUPIED).count(),
+        )
+    }
+}
+
+impl Serialize for MapGrid {
+    /// The header and the cell counts: `viwo echo map` should not print a megabyte.
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeStruct;
+        let (free, occupied) = self.counts();
+        let mut st = s.serialize_struct("MapGrid", 10)?;
+        st.serialize_field("seq", &self.seq)?;
+        st.serialize_field("t_host_ns", &self.t_host_ns)?;
+        st.serialize_field("origin_m", &self.origin_m)?;
+        st.serialize_field("resolution_m", &self.resolution_m)?;
+        st.serialize_field("width", &self.width)?;
+        st.serialize_field("height", &self.height)?;
+        st.serialize_field("coarsen", &self.coarsen)?;
+        st.serialize_field("keyframes", &self.keyframes)?;
+        st.serialize_field("free", &free)?;
+        st.serialize_field("occupied", &occupied)?;
+        st.end()
+    }
+}
+
 /// How [`CameraInfo::distortion`] maps the image (ROS `distortion_model` names).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]

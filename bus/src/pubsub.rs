@@ -8,8 +8,8 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 
 use crate::{
-    Bus, BusError, CameraInfo, MAX_LISTENERS, MAX_NODES, MAX_NOTIFIERS, MAX_PUBLISHERS, Message,
-    RgbdFrame,
+    Bus, BusError, CameraInfo, MAX_LISTENERS, MAX_NODES, MAX_NOTIFIERS, MAX_PUBLISHERS, MapGrid,
+    Message, RgbdFrame,
 };
 
 type PubSubFactory<T> =
@@ -155,6 +155,8 @@ pub unsafe trait Zeroable {}
 unsafe impl Zeroable for RgbdFrame {}
 // SAFETY: as above.
 unsafe impl Zeroable for CameraInfo {}
+// SAFETY: as above.
+unsafe impl Zeroable for MapGrid {}
 
 /// A heap allocation of a zeroed `T`, for the 2 MB frame types that must never be built
 /// on the stack.

@@ -129,6 +129,7 @@ topics! {
     VISUAL_POSE: VisualPoseMsg = "visual_pose" "viwo::VisualPoseMsg", buffer 64, history 0, subscribers MAX_SUBSCRIBERS, "SLAM poses at image time for the filter";
     FUSION_HEALTH: FusionHealth = "fusion_health" "viwo::FusionHealth", buffer 16, history 1, subscribers MAX_SUBSCRIBERS, "filter counts, calibration and bias estimates with σ, slip (1 Hz)";
     SLAM_STATUS: SlamStatus = "slam_status" "viwo::SlamStatus", buffer 16, history 1, subscribers MAX_SUBSCRIBERS, "SLAM counts (frames, keyframes, loops) and frame-path time (1 Hz)";
+    MAP: MapGrid = "map" "viwo::MapGrid", buffer 1, history 1, subscribers 4, seq, "SLAM occupancy grid in the map frame (≤ 1 Hz when the map changed; latched)";
 }
 
 /// Looks a topic up by its short name.

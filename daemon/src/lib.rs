@@ -6,6 +6,7 @@ pub mod can;
 pub mod config;
 pub mod convert;
 pub mod fusion_thread;
+pub mod map_builder;
 pub mod notify;
 pub mod realtime;
 pub mod ros2_thread;

@@ -8,8 +8,8 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use viwo_bus::{
-    Bus, BusError, DeviceHealth, DynamicTransform, ImuSample, Odometry, Publisher, StaticTransform,
-    Subscriber, TransformMsg, WheelCommandMsg,
+    Bus, BusError, DeviceHealth, DynamicTransform, ImuSample, MapGrid, Odometry, Publisher,
+    StaticTransform, Subscriber, TransformMsg, WheelCommandMsg,
 };
 use viwo_core::component::{Component, Progress};
 use viwo_core::tf::frames;
@@ -53,6 +53,7 @@ pub struct Ros2Thread {
     tf_static: Subscriber<StaticTransform>,
     imu: Subscriber<ImuSample>,
     health: Subscriber<DeviceHealth>,
+    map: Subscriber<MapGrid>,
     wheel_cmd: Publisher<WheelCommandMsg>,
     statics: BTreeMap<(String, String), TransformMsg>,
     odom_period_ns: u64,
@@ -106,6 +107,7 @@ impl Ros2Thread {
             tf_static: bus.subscriber()?,
             imu: bus.subscriber()?,
             health: bus.subscriber()?,
+            map: bus.subscriber()?,
             wheel_cmd: bus.publisher()?,
             statics: BTreeMap::new(),
             odom_period_ns,
@@ -185,6 +187,17 @@ impl Ros2Thread {
             let Some(s) = self.imu.recv()? else { break };
             worked = true;
             if let Err(e) = self.bridge.imu(&s) {
+                self.report(&e);
+            }
+        }
+        // The newest grid only (the bus keeps one; ROS 2 latches one).
+        let mut grid = None;
+        while let Some(m) = self.map.recv_sample()? {
+            grid = Some(m);
+        }
+        if let Some(m) = grid {
+            worked = true;
+            if let Err(e) = self.bridge.map(&m) {
                 self.report(&e);
             }
         }

@@ -40,6 +40,9 @@ pub enum SlamThreadError {
     /// The SLAM (configuration, map database, frame size).
     #[error("slam: {0}")]
     Slam(#[from] SlamError),
+    /// The occupancy grid's worker thread could not be started.
+    #[error("slam: the map worker thread: {0}")]
+    MapWorker(std::io::Error),
 }
 
 /// The guess at `t_ns` from outputs in time order: the pose interpolated between the two
@@ -93,6 +96,7 @@ pub struct SlamThread {
     visual: Publisher<VisualPoseMsg>,
     tf: Publisher<DynamicTransform>,
     status: Publisher<SlamStatus>,
+    map: Option<crate::map_builder::MapBuilder>,
     clock: Arc<dyn Clock>,
     odom_buf: VecDeque<(i64, OdomGuess)>,
     filter_refusing: bool,
@@ -137,6 +141,8 @@ impl SlamThread {
         if let Some(p) = cfg.validate().into_iter().next() {
             return Err(SlamError::Config(p).into());
         }
+        let map = crate::map_builder::MapBuilder::new(&cfg.grid, bus.publisher()?)
+            .map_err(SlamThreadError::MapWorker)?;
         Ok(SlamThread {
             cfg,
             t_base_cam,
@@ -147,6 +153,7 @@ impl SlamThread {
             visual: bus.publisher()?,
             tf: bus.publisher()?,
             status: bus.publisher()?,
+            map,
             clock,
             odom_buf: VecDeque::new(),
             filter_refusing: false,
@@ -401,6 +408,11 @@ impl Component for SlamThread {
     fn process(&mut self) -> Result<Progress, SlamThreadError> {
         self.camera.wait(Duration::from_millis(50))?;
         self.report_status()?;
+        if let (Some(m), Some(s)) = (self.map.as_mut(), self.slam.as_ref())
+            && let Err(e) = m.poll(s, self.clock.now_ns())
+        {
+            tracing::warn!(error = %e, "occupancy grid not updated");
+        }
         self.drain_odom()?;
         if self.slam.is_none() {
             self.start_slam()?;

@@ -5,9 +5,10 @@ Run inside a network namespace with only loopback (hil-tests/tests/ros2.rs does)
     probe.py OUT.json --listen S --cmd-vel-s S [--linear V --angular W]
 
 It subscribes /odom, /imu/data and /diagnostics for --listen seconds and records every
-/odom message; then reads the graph (topic types and the publishers' QoS); then
-publishes /cmd_vel at 10 Hz for --cmd-vel-s seconds and stops. Everything goes to
-OUT.json for the test to compare with the bus.
+/odom message (with its arrival in system time, for the latency); then reads the graph
+(topic types and the publishers' QoS); then publishes /cmd_vel at 10 Hz for --cmd-vel-s
+seconds; then, as a late joiner, subscribes /map (transient local) and records the grid
+it is given. Everything goes to OUT.json for the test to compare with the bus.
 """
 
 import argparse
@@ -19,7 +20,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from geometry_msgs.msg import Twist
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import OccupancyGrid, Odometry
 from sensor_msgs.msg import Imu
 
 try:
@@ -47,7 +48,7 @@ def main():
         p, q = m.pose.pose.position, m.pose.pose.orientation
         odom.append([time.monotonic(), m.header.stamp.sec, m.header.stamp.nanosec,
                      m.header.frame_id, m.child_frame_id,
-                     p.x, p.y, p.z, q.x, q.y, q.z, q.w])
+                     p.x, p.y, p.z, q.x, q.y, q.z, q.w, time.time_ns()])
 
     node.create_subscription(Odometry, "/odom", on_odom, reliable)
     node.create_subscription(Imu, "/imu/data", lambda m: imu.__setitem__(0, imu[0] + 1), reliable)
@@ -66,7 +67,7 @@ def main():
 
     topics = {name: types for name, types in node.get_topic_names_and_types()}
     qos = {}
-    for t in ["/odom", "/tf", "/tf_static", "/imu/data", "/diagnostics"]:
+    for t in ["/odom", "/tf", "/tf_static", "/imu/data", "/map", "/diagnostics"]:
         infos = node.get_publishers_info_by_topic(t)
         qos[t] = [{
             "node": i.node_name,
@@ -94,6 +95,31 @@ def main():
             sent.append(now)
             next_t += 0.1  # 10 Hz, as teleop and Nav2's controller send
         rclpy.spin_once(node, timeout_sec=max(0.0, min(0.01, next_t - time.monotonic())))
+
+    # A late joiner: /map was sent long before this subscription exists; only a
+    # transient-local publisher still hands it over.
+    grids = []
+
+    def on_map(m):
+        data = list(m.data)
+        grids.append({
+            "sec": m.header.stamp.sec, "nanosec": m.header.stamp.nanosec,
+            "frame_id": m.header.frame_id, "width": m.info.width, "height": m.info.height,
+            "resolution": m.info.resolution,
+            "origin": [m.info.origin.position.x, m.info.origin.position.y],
+            "free": sum(1 for v in data if v == 0),
+            "occupied": sum(1 for v in data if v == 100),
+            "unknown": sum(1 for v in data if v == -1),
+        })
+
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    late_sub = node.create_subscription(OccupancyGrid, "/map", on_map, latched)
+    t4 = time.monotonic()
+    while not grids and time.monotonic() - t4 < 10:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    map_after_s = time.monotonic() - t4
+    node.destroy_subscription(late_sub)
     with open(a.out, "w") as f:
         json.dump({
             "first_odom_after_s": first_after_s,
@@ -104,6 +130,8 @@ def main():
             "qos": qos,
             "cmd_vel_matched": matched,
             "cmd_vel_sent": sent,
+            "late_map": grids,
+            "late_map_after_s": map_after_s,
             "monotonic_at_end": time.monotonic(),
         }, f)
     node.destroy_node()

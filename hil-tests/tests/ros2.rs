@@ -1,7 +1,8 @@
 //! `viwod --sim --ros2` against real ROS 2: an rclpy node (the PyPI Jazzy wheels, Fast
 //! DDS; `hil-tests/ros2/probe.py`) receives `/odom`, sees `/tf`, `/tf_static`,
-//! `/imu/data` and `/diagnostics` with their types and QoS, and drives the simulated
-//! robot through `/cmd_vel`.
+//! `/imu/data`, `/map` and `/diagnostics` with their types and QoS, drives the simulated
+//! robot through `/cmd_vel`, and, joining late, still gets the SLAM's `/map` (transient
+//! local). It prints the `/odom` latency and the ros2 thread's CPU (not asserted).
 //!
 //! DDS discovery multicasts, so viwod and the rclpy node both run inside a network
 //! namespace of their own with only loopback up (`unshare --net`), with
@@ -86,7 +87,7 @@ fn json_lines(p: &Path) -> Vec<serde_json::Value> {
 }
 
 #[test]
-fn nav2_gets_odometry_tf_imu_and_diagnostics_and_drives_through_cmd_vel() {
+fn nav2_gets_odometry_tf_imu_map_and_diagnostics_and_drives_through_cmd_vel() {
     let Some(py) = ros2_python() else {
         return skip("no rclpy (scripts/setup.sh makes target/ros2-venv)");
     };
@@ -98,20 +99,30 @@ fn nav2_gets_odometry_tf_imu_and_diagnostics_and_drives_through_cmd_vel() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let (odom_bus, fates_bus) = (d.join("odom_bus.jsonl"), d.join("fates.jsonl"));
+    let map_bus = d.join("map_bus.jsonl");
     let mut echoes = [
         echo(&ns, "odom_combined", &odom_bus),
         echo(&ns, "wheel_cmd_fate", &fates_bus),
+        echo(&ns, "map", &map_bus),
     ];
+    // One grid only, built from the first keyframes: a subscriber that joins later gets
+    // it from the latched publisher, not from a rebuild.
+    let cfg = d.join("viwod.toml");
+    std::fs::write(&cfg, "[slam.grid]\npublish_period_s = 3600\n").unwrap();
+    let threads = d.join("threads.txt");
     let probe = Path::new(env!("CARGO_MANIFEST_DIR")).join("ros2/probe.py");
     let out = d.join("probe.json");
     let log = d.join("viwod.log");
     // viwod and the probe in one namespace; viwod stopped (SIGINT) once the probe is done
     let script = r#"set -e
 ip link set lo up
-"$VIWOD" --sim --no-camera --ros2 --namespace "$NS" 2> "$LOG" &
+"$VIWOD" --sim --ros2 --config "$CFG" --namespace "$NS" 2> "$LOG" &
 pid=$!
 "$PY" "$PROBE" "$OUT" --listen 10 --cmd-vel-s 3 --linear 0.3 --angular 0.5
 sleep 2
+# the CPU each of viwod's threads used (for the ros2 thread's share)
+for t in /proc/$pid/task/*; do echo "$(cat $t/comm)) $(cut -d')' -f2- $t/stat)"; done > "$THREADS"
+echo "uptime) $(cat /proc/uptime)" >> "$THREADS"
 kill -INT $pid
 wait $pid
 "#;
@@ -123,6 +134,8 @@ wait $pid
         .env("PY", &py)
         .env("PROBE", &probe)
         .env("OUT", &out)
+        .env("CFG", &cfg)
+        .env("THREADS", &threads)
         .env("ROS_DOMAIN_ID", &domain)
         .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         .env("RUST_LOG", "info")
@@ -199,6 +212,81 @@ wait $pid
     // the bus reader starts before viwod and runs past the probe: every message matches
     assert_eq!(matched, odom.len(), "ROS /odom stamps not on the bus");
 
+    // --- latency: the odometry's stamp (its IMU sample, host clock) → the rclpy callback,
+    // both in system time (the bridge's stamp offset) — printed, not asserted (a shared
+    // machine); the README's table comes from here.
+    let mut lat_ms: Vec<f64> = odom
+        .iter()
+        .map(|o| {
+            let ros_ns =
+                o[1].as_i64().unwrap() as i128 * 1_000_000_000 + o[2].as_i64().unwrap() as i128;
+            (o[12].as_i64().unwrap() as i128 - ros_ns) as f64 * 1e-6
+        })
+        .collect();
+    lat_ms.sort_by(f64::total_cmp);
+    let pct = |q: f64| lat_ms[((lat_ms.len() - 1) as f64 * q).round() as usize];
+    println!(
+        "/odom latency, stamp → rclpy callback: p50 {:.2} ms, p90 {:.2} ms, p99 {:.2} ms, max {:.2} ms ({} messages)",
+        pct(0.5),
+        pct(0.9),
+        pct(0.99),
+        pct(1.0),
+        lat_ms.len()
+    );
+    let tick = 100.0; // USER_HZ
+    let mut cpu = Vec::new();
+    for l in std::fs::read_to_string(&threads)
+        .unwrap_or_default()
+        .lines()
+    {
+        let Some((name, rest)) = l.split_once(')') else {
+            continue;
+        };
+        if name == "uptime" {
+            continue;
+        }
+        let f: Vec<&str> = rest.split_whitespace().collect();
+        if let (Some(u), Some(s)) = (f.get(11), f.get(12)) {
+            let used = (u.parse::<f64>().unwrap_or(0.0) + s.parse::<f64>().unwrap_or(0.0)) / tick;
+            cpu.push((name.to_string(), used));
+        }
+    }
+    let text = std::fs::read_to_string(&threads).unwrap_or_default();
+    // wall time of viwod's run: now (uptime) − its main thread's start (ticks since boot)
+    let uptime: f64 = text
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix("uptime) ")?
+                .split_whitespace()
+                .next()?
+                .parse()
+                .ok()
+        })
+        .unwrap_or(0.0);
+    let started: f64 = text
+        .lines()
+        .find_map(|l| {
+            let rest = l.strip_prefix("viwod)")?;
+            rest.split_whitespace().nth(19)?.parse::<f64>().ok()
+        })
+        .unwrap_or(0.0)
+        / tick;
+    let wall = (uptime - started).max(1e-9);
+    let total: f64 = cpu.iter().map(|(_, c)| c).sum();
+    let ros2: f64 = cpu
+        .iter()
+        .filter(|(n, _)| n == "viwod-ros2" || n.starts_with("RustDDS"))
+        .map(|(_, c)| c)
+        .sum();
+    println!(
+        "CPU over viwod's run: ros2 thread and RustDDS threads {ros2:.2} s of {total:.2} s for the whole daemon, over {wall:.1} s: {:.1} % of a core; per thread (s): {cpu:?}",
+        100.0 * ros2 / wall
+    );
+    assert!(
+        cpu.iter().any(|(n, _)| n == "viwod-ros2"),
+        "no ros2 thread in viwod: {cpu:?}"
+    );
+
     // --- the graph: types and QoS -----------------------------------------------------
     let topics = &p["topics"];
     for (t, ty) in [
@@ -206,6 +294,7 @@ wait $pid
         ("/tf", "tf2_msgs/msg/TFMessage"),
         ("/tf_static", "tf2_msgs/msg/TFMessage"),
         ("/imu/data", "sensor_msgs/msg/Imu"),
+        ("/map", "nav_msgs/msg/OccupancyGrid"),
         ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
         ("/cmd_vel", "geometry_msgs/msg/Twist"),
     ] {
@@ -223,6 +312,7 @@ wait $pid
             .to_string()
     };
     assert_eq!(durability("/tf_static"), "TRANSIENT_LOCAL", "{}", p["qos"]);
+    assert_eq!(durability("/map"), "TRANSIENT_LOCAL", "{}", p["qos"]);
     assert_eq!(durability("/odom"), "VOLATILE", "{}", p["qos"]);
     assert_eq!(
         p["qos"]["/odom"][0]["reliability"], "RELIABLE",
@@ -239,6 +329,48 @@ wait $pid
         "/diagnostics: {}",
         p["diagnostics"]
     );
+
+    // --- /map to a late joiner: the bus's grid, cell for cell in its counts --------------
+    let grids = p["late_map"].as_array().unwrap();
+    println!(
+        "/map: a subscriber that joined {:.1} s after the first /odom got {} grid(s) after {:.2} s: {:?}",
+        p["first_odom_after_s"].as_f64().unwrap_or(0.0) + 10.0,
+        grids.len(),
+        p["late_map_after_s"],
+        grids.first()
+    );
+    let g = grids.first().expect("the late /map subscriber got nothing");
+    assert_eq!(g["frame_id"], "map");
+    let ros_ns =
+        g["sec"].as_i64().unwrap() as i128 * 1_000_000_000 + g["nanosec"].as_i64().unwrap() as i128;
+    let host = (ros_ns - offset) as u64;
+    let bus_maps = json_lines(&map_bus);
+    assert_eq!(
+        bus_maps.len(),
+        1,
+        "one grid on the bus with a 3600 s period: {bus_maps:?}"
+    );
+    let b = bus_maps
+        .iter()
+        .find(|m| m["t_host_ns"].as_u64() == Some(host))
+        .unwrap_or_else(|| panic!("no bus map at the ROS stamp's host time {host}: {bus_maps:?}"));
+    for k in ["width", "height", "free", "occupied"] {
+        assert_eq!(g[k], b[k], "{k}: ROS {g} vs bus {b}");
+    }
+    assert!(b["occupied"].as_u64().unwrap() > 0, "an empty grid: {b}");
+    let cells = b["width"].as_u64().unwrap() * b["height"].as_u64().unwrap();
+    assert_eq!(
+        g["unknown"].as_u64().unwrap()
+            + g["free"].as_u64().unwrap()
+            + g["occupied"].as_u64().unwrap(),
+        cells
+    );
+    for i in 0..2 {
+        assert!(
+            (g["origin"][i].as_f64().unwrap() - b["origin_m"][i].as_f64().unwrap()).abs() < 1e-9
+        );
+    }
+    assert!((g["resolution"].as_f64().unwrap() - b["resolution_m"].as_f64().unwrap()).abs() < 1e-6);
 
     // --- /cmd_vel → wheel commands → the simulated MCU ----------------------------------
     // viwod --sim turns twists into wheel speeds with the simulated robot's geometry

@@ -130,6 +130,13 @@ pub mod channels {
         class: LogClass::Core,
         encoding: Encoding::Cdr,
     };
+    /// The SLAM's occupancy grid (latched on the bus; each new grid).
+    pub const MAP: ChannelSpec = ChannelSpec {
+        topic: "/map",
+        schema: ros::occupancy_grid_schema,
+        class: LogClass::Core,
+        encoding: Encoding::Cdr,
+    };
     /// Simulator ground truth.
     pub const SIM_TRUTH: ChannelSpec = ChannelSpec {
         topic: "/viwo/sim_truth",
@@ -140,7 +147,7 @@ pub mod channels {
 }
 
 /// Every channel the recorder writes.
-pub const ALL_CHANNELS: [&ChannelSpec; 16] = [
+pub const ALL_CHANNELS: [&ChannelSpec; 17] = [
     &channels::IMU,
     &channels::VIWO_IMU,
     &channels::WHEEL,
@@ -156,12 +163,13 @@ pub const ALL_CHANNELS: [&ChannelSpec; 16] = [
     &channels::ODOM,
     &channels::VISUAL_POSE,
     &channels::WHEEL_CMD,
+    &channels::MAP,
     &channels::SIM_TRUTH,
 ];
 
 /// The bus topics the recorder writes as ROS 2 messages (the channels above); every
 /// other topic of the bus's table goes to the log as JSON ([`json_channels`]).
-pub const ROS_ENCODED_TOPICS: [&str; 11] = [
+pub const ROS_ENCODED_TOPICS: [&str; 12] = [
     "imu",
     "wheel",
     "health",
@@ -173,6 +181,7 @@ pub const ROS_ENCODED_TOPICS: [&str; 11] = [
     "odom_combined",
     "visual_pose",
     "wheel_cmd",
+    "map",
 ];
 
 /// The JSON channel (`/viwo/<topic>`) of every bus topic without a ROS 2 message of its
@@ -298,6 +307,7 @@ struct Subs {
     truth: Subscriber<SimTruth>,
     odom: Subscriber<viwo_bus::Odometry>,
     visual: Subscriber<viwo_bus::VisualPoseMsg>,
+    map: Subscriber<viwo_bus::MapGrid>,
     wheel_cmd: Subscriber<viwo_bus::WheelCommandMsg>,
 }
 
@@ -434,6 +444,7 @@ impl Recorder {
             truth: bus.subscriber()?,
             odom: bus.subscriber()?,
             visual: bus.subscriber()?,
+            map: bus.subscriber()?,
             wheel_cmd: bus.subscriber()?,
         };
         let json = json_topics(bus)?;
@@ -576,6 +587,12 @@ impl Recorder {
             self.cdr.reset();
             ros::encode_wheel_command(&c, &mut self.cdr);
             self.put(&channels::WHEEL_CMD, c.t_host_ns);
+            n += 1;
+        }
+        while let Some(m) = self.subs.map.recv_sample()? {
+            self.cdr.reset();
+            ros::encode_map(&m, m.t_host_ns, &mut self.cdr);
+            self.put(&channels::MAP, m.t_host_ns);
             n += 1;
         }
         while let Some(t) = self.subs.truth.recv()? {

@@ -4,8 +4,8 @@
 //! kept field for field on `/viwo/*` (custom `viwo_msgs`) so a replay is bit-exact.
 
 use viwo_bus::{
-    CameraInfo, DeviceHealth, DynamicTransform, ImuSample, RgbdFrame, SimTruth, StaticTransform,
-    TransformMsg, WheelSample,
+    CameraInfo, DeviceHealth, DynamicTransform, ImuSample, MapGrid, RgbdFrame, SimTruth,
+    StaticTransform, TransformMsg, WheelSample,
 };
 
 use crate::cdr::{CdrError, CdrReader, CdrWriter};
@@ -147,6 +147,27 @@ pub fn camera_info_schema() -> Schema {
                     "sensor_msgs/RegionOfInterest",
                     "uint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\nbool do_rectify\n",
                 ),
+            ],
+        ),
+    }
+}
+
+/// `nav_msgs/msg/OccupancyGrid`.
+pub fn occupancy_grid_schema() -> Schema {
+    Schema {
+        name: "nav_msgs/msg/OccupancyGrid",
+        text: schema(
+            "std_msgs/Header header\nnav_msgs/MapMetaData info\nint8[] data\n",
+            &[
+                HEADER,
+                TIME,
+                (
+                    "nav_msgs/MapMetaData",
+                    "builtin_interfaces/Time map_load_time\nfloat32 resolution\nuint32 width\nuint32 height\ngeometry_msgs/Pose origin\n",
+                ),
+                POSE,
+                POINT,
+                QUATERNION,
             ],
         ),
     }
@@ -396,6 +417,21 @@ pub fn encode_tfs(all: &[TransformMsg], w: &mut CdrWriter) {
         w.f64s(&m.translation_m);
         w.f64s(&m.rotation_xyzw);
     }
+}
+
+/// `nav_msgs/OccupancyGrid` of the SLAM's grid in the `map` frame, stamped `t_ns` (the
+/// grid's own stamp in the field log; ROS time on the ROS 2 bridge). Row-major from the
+/// cell at the origin, as the bus carries it.
+pub fn encode_map(m: &MapGrid, t_ns: u64, w: &mut CdrWriter) {
+    w.header(t_ns, viwo_core::tf::frames::MAP);
+    w.time(t_ns)
+        .f32(m.resolution_m as f32)
+        .u32(m.width)
+        .u32(m.height);
+    w.f64s(&[m.origin_m[0], m.origin_m[1], 0.0]);
+    w.f64s(&[0.0, 0.0, 0.0, 1.0]);
+    let cells: Vec<u8> = m.used().iter().map(|&v| v as u8).collect();
+    w.bytes_seq(&cells);
 }
 
 /// The transform inside a static or dynamic wrapper.

@@ -28,7 +28,7 @@ use ros2_client::{
     qos::{Durability, History, WhenFull},
 };
 use serde::{Deserialize, Serialize, Serializer, ser::SerializeTuple};
-use viwo_bus::{DeviceHealth, ImuSample, Odometry, TransformMsg};
+use viwo_bus::{DeviceHealth, ImuSample, MapGrid, Odometry, TransformMsg};
 use viwo_core::config::ConfigProblem;
 use viwo_record::cdr::CdrWriter;
 use viwo_record::ros;
@@ -63,6 +63,9 @@ pub struct Ros2Settings {
     pub tf_static_topic: String,
     /// `sensor_msgs/Imu` (empty: not published).
     pub imu_topic: String,
+    /// `nav_msgs/OccupancyGrid`, latched: the SLAM's grid, `map` frame, when it changes
+    /// (at most `[slam.grid] publish_period_s`; empty: not published).
+    pub map_topic: String,
     /// `diagnostic_msgs/DiagnosticArray` from the devices' health (empty: not published).
     pub diagnostics_topic: String,
     /// `geometry_msgs/Twist` in: linear.x and angular.z drive the wheels (empty: not
@@ -85,6 +88,7 @@ impl Default for Ros2Settings {
             tf_topic: "/tf".into(),
             tf_static_topic: "/tf_static".into(),
             imu_topic: "imu/data".into(),
+            map_topic: "map".into(),
             diagnostics_topic: "/diagnostics".into(),
             cmd_vel_topic: "cmd_vel".into(),
             cmd_vel_ttl_ms: 500,
@@ -117,6 +121,7 @@ impl Ros2Settings {
         }
         for (k, v) in [
             ("imu_topic", &self.imu_topic),
+            ("map_topic", &self.map_topic),
             ("diagnostics_topic", &self.diagnostics_topic),
             ("cmd_vel_topic", &self.cmd_vel_topic),
         ] {
@@ -285,6 +290,7 @@ pub struct Bridge {
     tf: Out,
     tf_static: Out,
     imu: Option<Out>,
+    map: Option<Out>,
     diagnostics: Option<Out>,
     cmd_vel: Option<Subscription<Twist>>,
     _node: Node,
@@ -369,6 +375,16 @@ impl Bridge {
                 )
             })
             .transpose()?;
+        let map = (!s.map_topic.is_empty())
+            .then(|| {
+                out(
+                    "map",
+                    &s.map_topic,
+                    ("nav_msgs", "OccupancyGrid"),
+                    qos(Durability::TransientLocal, 1),
+                )
+            })
+            .transpose()?;
         let diagnostics = (!s.diagnostics_topic.is_empty())
             .then(|| {
                 out(
@@ -398,6 +414,7 @@ impl Bridge {
             tf,
             tf_static,
             imu,
+            map,
             diagnostics,
             cmd_vel,
             _node: node,
@@ -473,6 +490,20 @@ impl Bridge {
         ros.t_host_ns = self.stamps.ros_ns(s.t_host_ns);
         self.w.reset();
         ros::encode_imu(&ros, &mut self.w);
+        Self::send(&self.w, out)
+    }
+
+    /// `/map` (latched), when configured.
+    ///
+    /// # Errors
+    ///
+    /// [`Ros2Error::Publish`].
+    pub fn map(&mut self, m: &MapGrid) -> Result<(), Ros2Error> {
+        let Some(out) = &self.map else {
+            return Ok(());
+        };
+        self.w.reset();
+        ros::encode_map(m, self.stamps.ros_ns(m.t_host_ns), &mut self.w);
         Self::send(&self.w, out)
     }
 

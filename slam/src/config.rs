@@ -266,6 +266,12 @@ impl SlamConfig {
                 "needs resolution_m > 0 and max > min obstacle height",
             );
         }
+        if !(g.publish_period_s == 0.0 || (1.0..=3600.0).contains(&g.publish_period_s)) {
+            bad(
+                "grid.publish_period_s",
+                "must be 0 (no map topic) or 1..=3600 s (the map is sent at ≤ 1 Hz)",
+            );
+        }
         out
     }
 }

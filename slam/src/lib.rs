@@ -45,4 +45,4 @@ pub use camera::{Distortion, Intrinsics, RgbdView};
 pub use config::{MemoryConfig, SlamConfig, SlamMode};
 pub use db::MapDb;
 pub use error::SlamError;
-pub use slam::{FrameResult, LinkEvent, OdomGuess, Slam, SlamStats, TrackingStatus};
+pub use slam::{FrameResult, GridSources, LinkEvent, OdomGuess, Slam, SlamStats, TrackingStatus};

@@ -29,6 +29,9 @@ pub struct GridConfig {
     pub min_hits: u32,
     /// … and hits ≥ this fraction of the times it was seen through (default 0.3).
     pub hit_ratio: f64,
+    /// viwod: rebuild the grid for the bus's `map` topic (and ROS 2's `/map`) at most this
+    /// often, and only when the map changed, s (default 1.0; ≥ 1; 0 = never).
+    pub publish_period_s: f64,
 }
 
 impl Default for GridConfig {
@@ -40,6 +43,7 @@ impl Default for GridConfig {
             max_range_m: 4.0,
             min_hits: 2,
             hit_ratio: 0.3,
+            publish_period_s: 1.0,
         }
     }
 }

@@ -26,6 +26,7 @@ mod links;
 mod localization;
 mod memory;
 mod output;
+pub use output::GridSources;
 mod tracking;
 
 /// A keyframe's pose `T_map_camera` and its decimated cloud (camera frame).

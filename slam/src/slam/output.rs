@@ -95,10 +95,52 @@ impl Slam {
         Ok(out)
     }
 
+    /// What a grid builder outside the SLAM needs: every keyframe's `T_map_camera` (id
+    /// order) and the newest keyframe's time, plus the clouds of the keyframes not in
+    /// `known`. A keyframe's cloud never changes, so each is handed out once and the
+    /// builder re-places them when the graph moves (a loop closure).
+    ///
+    /// # Errors
+    ///
+    /// [`SlamError`] when a keyframe's cloud must be read from the database and cannot.
+    pub fn grid_sources(&self, known: &HashSet<u64>) -> Result<GridSources, SlamError> {
+        let mut out = GridSources::default();
+        for (id, n) in &self.nodes {
+            let Some(pose) = self.graph.poses.get(id) else {
+                continue;
+            };
+            out.poses.push((*id, *pose));
+            out.newest_t_ns = out.newest_t_ns.max(n.t_ns);
+            if known.contains(id) {
+                continue;
+            }
+            match &n.data {
+                Some(d) => out.clouds.push((*id, d.cloud.clone())),
+                None => {
+                    if let Some(d) = self.db.node_data(*id)? {
+                        out.clouds.push((*id, d.cloud));
+                    }
+                }
+            }
+        }
+        Ok(out)
+    }
+
     /// The occupancy grid of the whole map.
     pub fn occupancy_grid(&self) -> Result<OccupancyGrid, SlamError> {
         let c = self.clouds()?;
         map::occupancy_grid(&self.cfg.grid, c.iter().map(|(p, v)| (*p, v.as_slice())))
             .map_err(SlamError::Map)
     }
+}
+
+/// Keyframe poses and new clouds for a grid builder ([`Slam::grid_sources`]).
+#[derive(Debug, Clone, Default)]
+pub struct GridSources {
+    /// `(id, T_map_camera)` of every keyframe with a pose, in id order.
+    pub poses: Vec<(u64, Isometry3<f64>)>,
+    /// `(id, cloud in the camera frame)` of the keyframes the caller did not know.
+    pub clouds: Vec<(u64, Vec<CloudPoint>)>,
+    /// Time of the newest keyframe, ns (0 without any).
+    pub newest_t_ns: i64,
 }
