@@ -100,15 +100,23 @@ fn nav2_gets_odometry_tf_imu_map_and_diagnostics_and_drives_through_cmd_vel() {
     let d = dir.path();
     let (odom_bus, fates_bus) = (d.join("odom_bus.jsonl"), d.join("fates.jsonl"));
     let map_bus = d.join("map_bus.jsonl");
+    let statics_bus = d.join("tf_static_bus.jsonl");
+    let late_tf = d.join("late_tf_static.txt");
     let mut echoes = [
         echo(&ns, "odom_combined", &odom_bus),
         echo(&ns, "wheel_cmd_fate", &fates_bus),
         echo(&ns, "map", &map_bus),
+        echo(&ns, "tf_static", &statics_bus),
     ];
     // One grid only, built from the first keyframes: a subscriber that joins later gets
     // it from the latched publisher, not from a rebuild.
     let cfg = d.join("viwod.toml");
-    std::fs::write(&cfg, "[slam.grid]\npublish_period_s = 3600\n").unwrap();
+    // and every frame id under a prefix, as a second robot on the domain would have it
+    std::fs::write(
+        &cfg,
+        "[slam.grid]\npublish_period_s = 3600\n[ros2]\nframe_prefix = \"r1/\"\n",
+    )
+    .unwrap();
     let threads = d.join("threads.txt");
     let probe = Path::new(env!("CARGO_MANIFEST_DIR")).join("ros2/probe.py");
     let out = d.join("probe.json");
@@ -119,6 +127,9 @@ ip link set lo up
 "$VIWOD" --sim --ros2 --config "$CFG" --namespace "$NS" 2> "$LOG" &
 pid=$!
 "$PY" "$PROBE" "$OUT" --listen 10 --cmd-vel-s 3 --linear 0.3 --angular 0.5
+# a late joiner on /tf_static, ~16 s after viwod sent it (decoded with RustDDS: there is
+# no tf2_msgs wheel for rclpy)
+"$LATE" /tf_static 10 > "$LATE_OUT" 2>&1 || true
 sleep 2
 # the CPU each of viwod's threads used (for the ros2 thread's share)
 for t in /proc/$pid/task/*; do echo "$(cat $t/comm)) $(cut -d')' -f2- $t/stat)"; done > "$THREADS"
@@ -135,6 +146,8 @@ wait $pid
         .env("PROBE", &probe)
         .env("OUT", &out)
         .env("CFG", &cfg)
+        .env("LATE", bin("examples/late_tf_static"))
+        .env("LATE_OUT", &late_tf)
         .env("THREADS", &threads)
         .env("ROS_DOMAIN_ID", &domain)
         .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -188,8 +201,8 @@ wait $pid
         .collect();
     let mut matched = 0;
     for o in odom {
-        assert_eq!(o[3], "odom");
-        assert_eq!(o[4], "base_link");
+        assert_eq!(o[3], "r1/odom");
+        assert_eq!(o[4], "r1/base_link");
         let ros_ns =
             o[1].as_i64().unwrap() as i128 * 1_000_000_000 + o[2].as_i64().unwrap() as i128;
         let host = (ros_ns - offset) as u64;
@@ -340,7 +353,7 @@ wait $pid
         grids.first()
     );
     let g = grids.first().expect("the late /map subscriber got nothing");
-    assert_eq!(g["frame_id"], "map");
+    assert_eq!(g["frame_id"], "r1/map");
     let ros_ns =
         g["sec"].as_i64().unwrap() as i128 * 1_000_000_000 + g["nanosec"].as_i64().unwrap() as i128;
     let host = (ros_ns - offset) as u64;
@@ -371,6 +384,49 @@ wait $pid
         );
     }
     assert!((g["resolution"].as_f64().unwrap() - b["resolution_m"].as_f64().unwrap()).abs() < 1e-6);
+
+    // --- /tf_static to a late joiner: the bus's mount table, under the frame prefix ------
+    let late = std::fs::read_to_string(&late_tf).unwrap_or_default();
+    let bus_statics = json_lines(&statics_bus);
+    println!(
+        "/tf_static: a late joiner got {} transforms; the bus has {}",
+        late.lines().count(),
+        bus_statics.len()
+    );
+    assert!(!bus_statics.is_empty(), "no tf_static on the bus");
+    for b in &bus_statics {
+        let (parent, child) = (
+            format!("r1/{}", b["parent"].as_str().unwrap()),
+            format!("r1/{}", b["child"].as_str().unwrap()),
+        );
+        let line = late
+            .lines()
+            .find(|l| {
+                l.split_whitespace()
+                    .take(2)
+                    .eq([parent.as_str(), child.as_str()])
+            })
+            .unwrap_or_else(|| panic!("{parent} → {child} not given to the late joiner:\n{late}"));
+        let got: Vec<f64> = line
+            .split_whitespace()
+            .skip(2)
+            .take(7)
+            .map(|v| v.parse().unwrap())
+            .collect();
+        let want: Vec<f64> = b["translation_m"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .chain(b["rotation_xyzw"].as_array().unwrap())
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        for (g, w) in got.iter().zip(&want) {
+            assert!(
+                (g - w).abs() < 1e-12,
+                "{parent} → {child}: {got:?} vs bus {want:?}"
+            );
+        }
+    }
 
     // --- /cmd_vel → wheel commands → the simulated MCU ----------------------------------
     // viwod --sim turns twists into wheel speeds with the simulated robot's geometry

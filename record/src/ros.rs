@@ -10,6 +10,25 @@ use viwo_bus::{
 
 use crate::cdr::{CdrError, CdrReader, CdrWriter};
 
+/// The frame ids written into messages. The field log writes viwo's own (REP 105:
+/// `map`, `odom`, `base_link`, the `[tf]` mounts) with [`AsIs`]; the ROS 2 bridge maps
+/// them through its `[ros2]` frame settings, one mapping for every message and the tf
+/// tree alike.
+pub trait FrameIds {
+    /// The id to write for viwo's frame `frame`.
+    fn id<'a>(&'a self, frame: &'a str) -> std::borrow::Cow<'a, str>;
+}
+
+/// viwo's frame ids unchanged.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct AsIs;
+
+impl FrameIds for AsIs {
+    fn id<'a>(&'a self, frame: &'a str) -> std::borrow::Cow<'a, str> {
+        std::borrow::Cow::Borrowed(frame)
+    }
+}
+
 const SEP: &str =
     "================================================================================\n";
 
@@ -280,8 +299,13 @@ pub fn viwo_truth_schema() -> Schema {
 
 /// `sensor_msgs/Imu` from a sample (stamp = the translated sample time).
 pub fn encode_imu(s: &ImuSample, w: &mut CdrWriter) {
+    encode_imu_in(s, &AsIs, w);
+}
+
+/// [`encode_imu`] with the frame ids of `frames`.
+pub fn encode_imu_in(s: &ImuSample, frames: &dyn FrameIds, w: &mut CdrWriter) {
     let [qw, qx, qy, qz] = s.quat_wxyz.map(f64::from);
-    w.header(s.t_host_ns, viwo_core::tf::frames::IMU_LINK);
+    w.header(s.t_host_ns, &frames.id(viwo_core::tf::frames::IMU_LINK));
     w.f64s(&[qx, qy, qz, qw]);
     // the device's own attitude: roughly 0.5° (from its datasheet); −1 would mean "none"
     let att_var = 0.5f64.to_radians().powi(2);
@@ -410,10 +434,15 @@ pub fn encode_tf(m: &TransformMsg, w: &mut CdrWriter) {
 /// `tf2_msgs/TFMessage` with every transform of `all` (`/tf_static` sends the whole
 /// mount table in one latched message, as tf2's static broadcaster does).
 pub fn encode_tfs(all: &[TransformMsg], w: &mut CdrWriter) {
+    encode_tfs_in(all, &AsIs, w);
+}
+
+/// [`encode_tfs`] with the frame ids of `frames`.
+pub fn encode_tfs_in(all: &[TransformMsg], frames: &dyn FrameIds, w: &mut CdrWriter) {
     w.seq_len(all.len());
     for m in all {
-        w.header(m.t_ns, m.parent.as_str());
-        w.string(m.child.as_str());
+        w.header(m.t_ns, &frames.id(m.parent.as_str()));
+        w.string(&frames.id(m.child.as_str()));
         w.f64s(&m.translation_m);
         w.f64s(&m.rotation_xyzw);
     }
@@ -423,7 +452,12 @@ pub fn encode_tfs(all: &[TransformMsg], w: &mut CdrWriter) {
 /// grid's own stamp in the field log; ROS time on the ROS 2 bridge). Row-major from the
 /// cell at the origin, as the bus carries it.
 pub fn encode_map(m: &MapGrid, t_ns: u64, w: &mut CdrWriter) {
-    w.header(t_ns, viwo_core::tf::frames::MAP);
+    encode_map_in(m, t_ns, &AsIs, w);
+}
+
+/// [`encode_map`] with the frame ids of `frames`.
+pub fn encode_map_in(m: &MapGrid, t_ns: u64, frames: &dyn FrameIds, w: &mut CdrWriter) {
+    w.header(t_ns, &frames.id(viwo_core::tf::frames::MAP));
     w.time(t_ns)
         .f32(m.resolution_m as f32)
         .u32(m.width)
@@ -627,8 +661,13 @@ pub fn decode_visual_pose(b: &[u8]) -> Result<(u64, [f64; 3], [f64; 4]), CdrErro
 
 /// `nav_msgs/Odometry` (odom → base_link).
 pub fn encode_odometry(o: &viwo_bus::Odometry, w: &mut CdrWriter) {
-    w.header(o.t_host_ns, viwo_core::tf::frames::ODOM);
-    w.string(viwo_core::tf::frames::BASE_LINK);
+    encode_odometry_in(o, &AsIs, w);
+}
+
+/// [`encode_odometry`] with the frame ids of `frames`.
+pub fn encode_odometry_in(o: &viwo_bus::Odometry, frames: &dyn FrameIds, w: &mut CdrWriter) {
+    w.header(o.t_host_ns, &frames.id(viwo_core::tf::frames::ODOM));
+    w.string(&frames.id(viwo_core::tf::frames::BASE_LINK));
     w.f64s(&o.position_m)
         .f64s(&o.orientation_xyzw)
         .f64s(&o.pose_covariance);

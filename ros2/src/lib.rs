@@ -1,5 +1,5 @@
 //! viwod's ROS 2 side, with no ROS installed: the filter's odometry, the frame tree, the
-//! IMU and the device health published over DDS ([`ros2-client`](ros2_client), pure Rust
+//! IMU, the SLAM's occupancy grid and the device health published over DDS ([`ros2-client`](ros2_client), pure Rust
 //! on RustDDS, which speaks RTPS with Fast DDS, ROS 2's default middleware), and
 //! `/cmd_vel` read back for the wheels.
 //!
@@ -15,6 +15,7 @@
 //! | `/tf` | reliable | volatile | keep last 100 |
 //! | `/tf_static` | reliable | transient local | keep last 1 (the whole mount table) |
 //! | `/imu/data` | reliable | volatile | keep last 10 |
+//! | `/map` | reliable | transient local | keep last 1 (the newest grid) |
 //! | `/diagnostics` | reliable | volatile | keep last 10 |
 //! | `/cmd_vel` (subscribed) | reliable | volatile | keep last 10 |
 //!
@@ -30,6 +31,7 @@ use ros2_client::{
 use serde::{Deserialize, Serialize, Serializer, ser::SerializeTuple};
 use viwo_bus::{DeviceHealth, ImuSample, MapGrid, Odometry, TransformMsg};
 use viwo_core::config::ConfigProblem;
+use viwo_core::tf::frames;
 use viwo_record::cdr::CdrWriter;
 use viwo_record::ros;
 
@@ -74,6 +76,16 @@ pub struct Ros2Settings {
     /// A wheel command from `/cmd_vel` lives this long at the MCU, ms: no `/cmd_vel` for
     /// longer and the wheels stop.
     pub cmd_vel_ttl_ms: u16,
+    /// The frame ids ROS 2 sees for viwo's `map`, `odom` and `base_link` (REP 105), in
+    /// every message and in the tf tree.
+    pub map_frame: String,
+    /// See `map_frame`.
+    pub odom_frame: String,
+    /// See `map_frame`.
+    pub base_frame: String,
+    /// Put before every frame id ROS 2 sees, the mounts' too (e.g. `robot1/` for a second
+    /// robot on the same domain; empty: none).
+    pub frame_prefix: String,
 }
 
 impl Default for Ros2Settings {
@@ -92,6 +104,10 @@ impl Default for Ros2Settings {
             diagnostics_topic: "/diagnostics".into(),
             cmd_vel_topic: "cmd_vel".into(),
             cmd_vel_ttl_ms: 500,
+            map_frame: frames::MAP.into(),
+            odom_frame: frames::ODOM.into(),
+            base_frame: frames::BASE_LINK.into(),
+            frame_prefix: String::new(),
         }
     }
 }
@@ -146,6 +162,16 @@ impl Ros2Settings {
         if self.cmd_vel_ttl_ms == 0 {
             bad.push(ConfigProblem::new(key("cmd_vel_ttl_ms"), "must be > 0"));
         }
+        for (k, v, may_be_empty) in [
+            ("map_frame", &self.map_frame, false),
+            ("odom_frame", &self.odom_frame, false),
+            ("base_frame", &self.base_frame, false),
+            ("frame_prefix", &self.frame_prefix, true),
+        ] {
+            if let Some(why) = frame_id_problem(v, may_be_empty) {
+                bad.push(ConfigProblem::new(key(k), format!("'{v}' {why}")));
+            }
+        }
         bad
     }
 
@@ -173,6 +199,58 @@ pub fn topic_name(namespace: &str, topic: &str) -> Result<Name, String> {
     let (ns, base) = full.rsplit_once('/').unwrap_or(("", &full));
     let ns = if ns.is_empty() { "/" } else { ns };
     Name::new(ns, base).map_err(|e| format!("'{topic}' is not a ROS 2 topic name: {e:?}"))
+}
+
+/// Why `v` is no frame id (tf2 ids are relative, without whitespace), if it is not.
+fn frame_id_problem(v: &str, may_be_empty: bool) -> Option<&'static str> {
+    if v.is_empty() {
+        return (!may_be_empty).then_some("is empty");
+    }
+    if v.starts_with('/') {
+        return Some("starts with '/' (tf2 frame ids are relative)");
+    }
+    if v.chars().any(|c| c.is_whitespace() || c.is_control()) {
+        return Some("has whitespace in it");
+    }
+    None
+}
+
+/// viwo's frame ids as ROS 2 sees them (`[ros2]` `map_frame`, `odom_frame`, `base_frame`,
+/// `frame_prefix`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RosFrames {
+    map: String,
+    odom: String,
+    base: String,
+    prefix: String,
+}
+
+impl RosFrames {
+    /// The mapping of `s`.
+    pub fn new(s: &Ros2Settings) -> Self {
+        RosFrames {
+            map: s.map_frame.clone(),
+            odom: s.odom_frame.clone(),
+            base: s.base_frame.clone(),
+            prefix: s.frame_prefix.clone(),
+        }
+    }
+}
+
+impl ros::FrameIds for RosFrames {
+    fn id<'a>(&'a self, frame: &'a str) -> std::borrow::Cow<'a, str> {
+        let named = match frame {
+            frames::MAP => self.map.as_str(),
+            frames::ODOM => self.odom.as_str(),
+            frames::BASE_LINK => self.base.as_str(),
+            other => other,
+        };
+        if self.prefix.is_empty() {
+            std::borrow::Cow::Borrowed(named)
+        } else {
+            std::borrow::Cow::Owned(format!("{}{named}", self.prefix))
+        }
+    }
 }
 
 /// Host stamps (CLOCK_MONOTONIC, the bus's clock) to ROS time (system time,
@@ -295,6 +373,7 @@ pub struct Bridge {
     cmd_vel: Option<Subscription<Twist>>,
     _node: Node,
     stamps: RosStamps,
+    frames: RosFrames,
     w: CdrWriter,
 }
 
@@ -419,6 +498,7 @@ impl Bridge {
             cmd_vel,
             _node: node,
             stamps,
+            frames: RosFrames::new(s),
             w: CdrWriter::new(),
         })
     }
@@ -448,7 +528,7 @@ impl Bridge {
         let mut ros = *o;
         ros.t_host_ns = self.stamps.ros_ns(o.t_host_ns);
         self.w.reset();
-        ros::encode_odometry(&ros, &mut self.w);
+        ros::encode_odometry_in(&ros, &self.frames, &mut self.w);
         Self::send(&self.w, &self.odom)
     }
 
@@ -462,7 +542,7 @@ impl Bridge {
         let mut ros = *m;
         ros.t_ns = self.stamps.ros_ns(m.t_ns);
         self.w.reset();
-        ros::encode_tf(&ros, &mut self.w);
+        ros::encode_tfs_in(std::slice::from_ref(&ros), &self.frames, &mut self.w);
         Self::send(&self.w, &self.tf)
     }
 
@@ -473,7 +553,7 @@ impl Bridge {
     /// [`Ros2Error::Publish`].
     pub fn static_transforms(&mut self, all: &[TransformMsg]) -> Result<(), Ros2Error> {
         self.w.reset();
-        ros::encode_tfs(all, &mut self.w);
+        ros::encode_tfs_in(all, &self.frames, &mut self.w);
         Self::send(&self.w, &self.tf_static)
     }
 
@@ -489,7 +569,7 @@ impl Bridge {
         let mut ros = *s;
         ros.t_host_ns = self.stamps.ros_ns(s.t_host_ns);
         self.w.reset();
-        ros::encode_imu(&ros, &mut self.w);
+        ros::encode_imu_in(&ros, &self.frames, &mut self.w);
         Self::send(&self.w, out)
     }
 
@@ -503,7 +583,12 @@ impl Bridge {
             return Ok(());
         };
         self.w.reset();
-        ros::encode_map(m, self.stamps.ros_ns(m.t_host_ns), &mut self.w);
+        ros::encode_map_in(
+            m,
+            self.stamps.ros_ns(m.t_host_ns),
+            &self.frames,
+            &mut self.w,
+        );
         Self::send(&self.w, out)
     }
 
@@ -585,6 +670,50 @@ mod tests {
         let [l, r] = t.wheel_speeds(0.05, 0.3);
         assert!((l - (0.3 - 0.075) / 0.05).abs() < 1e-12);
         assert!((r - (0.3 + 0.075) / 0.05).abs() < 1e-12);
+    }
+
+    #[test]
+    fn frame_ids_are_renamed_and_prefixed_in_every_message() {
+        use ros::FrameIds;
+        let s = Ros2Settings {
+            odom_frame: "odom_viwo".into(),
+            frame_prefix: "robot1/".into(),
+            ..Ros2Settings::default()
+        };
+        assert!(s.problems("ros2").is_empty());
+        let f = RosFrames::new(&s);
+        assert_eq!(f.id(frames::MAP), "robot1/map");
+        assert_eq!(f.id(frames::ODOM), "robot1/odom_viwo");
+        assert_eq!(f.id(frames::BASE_LINK), "robot1/base_link");
+        assert_eq!(f.id(frames::IMU_LINK), "robot1/imu_link");
+        // the odometry message carries both ids, as the tf tree does
+        let mut w = CdrWriter::new();
+        ros::encode_odometry_in(&Odometry::default(), &f, &mut w);
+        let mut r = viwo_record::cdr::CdrReader::new(w.bytes()).unwrap();
+        r.time().unwrap();
+        assert_eq!(r.string().unwrap(), "robot1/odom_viwo");
+        assert_eq!(r.string().unwrap(), "robot1/base_link");
+        // the defaults are REP 105's, unchanged
+        let d = RosFrames::new(&Ros2Settings::default());
+        assert_eq!(d.id(frames::ODOM), frames::ODOM);
+        assert_eq!(d.id("camera_link"), "camera_link");
+    }
+
+    #[test]
+    fn frame_settings_that_tf2_refuses_are_named() {
+        let s = Ros2Settings {
+            base_frame: "/base_link".into(),
+            map_frame: String::new(),
+            frame_prefix: "robot 1/".into(),
+            ..Ros2Settings::default()
+        };
+        let keys: Vec<String> = s.problems("ros2").iter().map(|p| p.key.clone()).collect();
+        assert_eq!(
+            keys,
+            ["ros2.map_frame", "ros2.base_frame", "ros2.frame_prefix"],
+            "{:?}",
+            s.problems("ros2")
+        );
     }
 
     #[test]
