@@ -131,7 +131,6 @@ impl Bus {
     }
 }
 
-/// The full service name of `topic` in `namespace`.
 /// Removes the service files a creator began and never finished, and returns their
 /// names. iceoryx2 marks a file being set up by its permissions (`iceoryx2-cal`): a
 /// static service file (`<ipc dir>/services/*.service`) is read-write for its owner until
@@ -212,6 +211,7 @@ pub fn abandoned_services(
     out
 }
 
+/// The full service name of `topic` in `namespace`.
 pub fn service_name(namespace: &str, topic: &Topic) -> String {
     format!("{namespace}/{}", topic.name)
 }

@@ -122,7 +122,8 @@ impl MapBuilder {
                 self.in_flight = true;
                 self.next_ns = now_ns.saturating_add(self.period_ns);
                 self.known.extend(new);
-                self.known.retain(|id| poses.iter().any(|(p, _)| p == id));
+                let ids = pose_ids(&poses);
+                self.known.retain(|id| ids.contains(id));
                 self.last_poses = poses;
             }
             // Not taken yet: the next period takes these changes too.
@@ -189,7 +190,8 @@ fn worker(cfg: &GridConfig, rx: &Receiver<GridSources>, tx: &SyncSender<Built>) 
     let mut clouds: HashMap<u64, Vec<CloudPoint>> = HashMap::new();
     while let Ok(src) = rx.recv() {
         clouds.extend(src.clouds);
-        clouds.retain(|id, _| src.poses.iter().any(|(p, _)| p == id));
+        let ids = pose_ids(&src.poses);
+        clouds.retain(|id, _| ids.contains(id));
         let nodes = src
             .poses
             .iter()
@@ -204,6 +206,11 @@ fn worker(cfg: &GridConfig, rx: &Receiver<GridSources>, tx: &SyncSender<Built>) 
             return;
         }
     }
+}
+
+/// The keyframe ids of `poses` (a keyframe merged away or forgotten is no longer there).
+fn pose_ids(poses: &[(u64, Isometry3<f64>)]) -> HashSet<u64> {
+    poses.iter().map(|(id, _)| *id).collect()
 }
 
 /// Writes `g` into `m` as ROS cell values, coarsened by the smallest integer factor that

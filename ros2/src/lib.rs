@@ -1,7 +1,7 @@
 //! viwod's ROS 2 side, with no ROS installed: the filter's odometry, the frame tree, the
-//! IMU, the SLAM's occupancy grid and the device health published over DDS ([`ros2-client`](ros2_client), pure Rust
-//! on RustDDS, which speaks RTPS with Fast DDS, ROS 2's default middleware), and
-//! `/cmd_vel` read back for the wheels.
+//! IMU, the SLAM's occupancy grid and the device health published over DDS
+//! ([`ros2-client`](ros2_client), pure Rust on RustDDS, which speaks RTPS with Fast DDS,
+//! ROS 2's default middleware), and `/cmd_vel` read back for the wheels.
 //!
 //! Every message is encoded once, by the field log's CDR encoders (`viwo_record::ros`):
 //! what Nav2 receives is byte for byte what the MCAP log holds, but for the stamps, which

@@ -83,16 +83,19 @@ impl Slam {
             let Some(pose) = self.graph.poses.get(id) else {
                 continue;
             };
-            match &n.data {
-                Some(d) => out.push((*pose, d.cloud.clone())),
-                None => {
-                    if let Some(d) = self.db.node_data(*id)? {
-                        out.push((*pose, d.cloud));
-                    }
-                }
+            if let Some(c) = self.node_cloud(*id, n)? {
+                out.push((*pose, c));
             }
         }
         Ok(out)
+    }
+
+    /// A keyframe's cloud: from working memory, else from the map database.
+    fn node_cloud(&self, id: u64, n: &Node) -> Result<Option<Vec<CloudPoint>>, SlamError> {
+        Ok(match &n.data {
+            Some(d) => Some(d.cloud.clone()),
+            None => self.db.node_data(id)?.map(|d| d.cloud),
+        })
     }
 
     /// What a grid builder outside the SLAM needs: every keyframe's `T_map_camera` (id
@@ -114,13 +117,8 @@ impl Slam {
             if known.contains(id) {
                 continue;
             }
-            match &n.data {
-                Some(d) => out.clouds.push((*id, d.cloud.clone())),
-                None => {
-                    if let Some(d) = self.db.node_data(*id)? {
-                        out.clouds.push((*id, d.cloud));
-                    }
-                }
+            if let Some(c) = self.node_cloud(*id, n)? {
+                out.clouds.push((*id, c));
             }
         }
         Ok(out)
