@@ -182,6 +182,12 @@ impl SlamConfig {
         if t.min_inliers < 6 {
             bad("tracking.min_inliers", "must be ≥ 6 (a pose has 6 dof)");
         }
+        if t.min_inliers_on_floor < 4 {
+            bad(
+                "tracking.min_inliers_on_floor",
+                "must be ≥ 4 (a pose on the floor has 3 dof)",
+            );
+        }
         if !(t.ratio > 0.0 && t.ratio <= 1.0) {
             bad("tracking.ratio", "must be in (0, 1]");
         }

@@ -38,6 +38,11 @@ pub struct TrackerConfig {
     pub ratio: f64,
     /// Inliers needed to call a frame tracked (default 25).
     pub min_inliers: usize,
+    /// Inliers needed on the floor (`planar`: 3 degrees of freedom) while the filter's
+    /// odometry gates the pose; at most `min_inliers` (default 25, the same). 12 tracks
+    /// more of the frames that face a bare wall but was measured worse on the rendered
+    /// corridor (see the crate README).
+    pub min_inliers_on_floor: usize,
     /// RANSAC iterations (default 60).
     pub ransac_iterations: usize,
     /// Reprojection noise σ, px (default 1.0).
@@ -116,6 +121,7 @@ impl Default for TrackerConfig {
             max_hamming: 70,
             ratio: 0.85,
             min_inliers: 25,
+            min_inliers_on_floor: 25,
             ransac_iterations: 60,
             pixel_sigma: 1.0,
             covariance_scale: 20.0,
@@ -764,9 +770,19 @@ impl Tracker {
         r
     }
 
+    /// Inliers a tracked frame needs: fewer on the floor under the odometry's gate.
+    fn needed_inliers(&self) -> usize {
+        if self.floor.is_some() && self.gate.is_some() {
+            self.cfg.min_inliers_on_floor.min(self.cfg.min_inliers)
+        } else {
+            self.cfg.min_inliers
+        }
+    }
+
     fn track_radius(&mut self, guess: &Isometry3<f64>, radius: f64) -> Option<TrackResult> {
         let n_kp = self.frame.keypoints.len();
-        if n_kp < self.cfg.min_inliers || self.local.is_empty() {
+        let needed = self.needed_inliers();
+        if n_kp < needed || self.local.is_empty() {
             return None;
         }
         let t_cw = guess.inverse();
@@ -852,7 +868,7 @@ impl Tracker {
             &self.corr,
             Some(&t_cw),
             &self.cfg,
-            self.cfg.min_inliers,
+            needed,
             &mut self.rng,
             true,
             self.floor.as_ref(),
@@ -868,7 +884,7 @@ impl Tracker {
                     &self.corr,
                     Some(&t_cw_prior),
                     &self.cfg,
-                    self.cfg.min_inliers,
+                    needed,
                     &mut self.rng,
                     false,
                     self.floor.as_ref(),
