@@ -67,7 +67,8 @@ need=()
 # open3d-cpu is Open3D without the CUDA kernels (a third of the download); the SLAM tests
 # read our PLY export with it and the SLAM benchmark runs its RGB-D odometry.
 for spec in cantools==45.1.0:cantools evo==1.38.1:evo allantools==2024.6:allantools \
-    mcap==1.6.0:mcap mcap-ros2-support==0.6.0:mcap_ros2 open3d-cpu==0.20.0:open3d; do
+    mcap==1.6.0:mcap mcap-ros2-support==0.6.0:mcap_ros2 open3d-cpu==0.20.0:open3d \
+    websockets==15.0.1:websockets; do
     m=${spec##*:}
     "$venv/bin/python" -c "import $m" 2>/dev/null || need+=("${spec%%:*}")
 done

@@ -46,6 +46,9 @@ pub struct Config {
     pub slam: viwo_slam::SlamConfig,
     /// The ROS 2 side (off unless `enabled` or `viwod --ros2`).
     pub ros2: viwo_ros2::Ros2Settings,
+    /// The live view, a Foxglove WebSocket server (off unless `listen` is set or
+    /// `viwod --view`).
+    pub view: viwo_view::ViewSettings,
 }
 
 /// `[fusion]`: the filter's own settings plus whether the daemon runs it.
@@ -463,6 +466,7 @@ impl Config {
         }
         nested.extend(self.slam.validate().into_iter().map(|p| p.under("slam")));
         nested.extend(self.ros2.problems("ros2"));
+        nested.extend(self.view.problems("view"));
         for p in nested {
             bad(&p.key, p.message);
         }

@@ -17,6 +17,7 @@ pub mod slam_thread;
 pub mod status;
 pub mod supervisor;
 pub mod tf;
+pub mod view_thread;
 pub mod wheel_cmd;
 
 pub use config::{Config, ConfigError, ConfigProblem, Mode};

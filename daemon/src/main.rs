@@ -34,6 +34,11 @@ struct Args {
     /// enabled; DDS, no ROS installation needed).
     #[arg(long)]
     ros2: bool,
+    /// Serve the live view to Foxglove on ADDR:PORT (`[view] listen`; without a value
+    /// 127.0.0.1:8765). Open `ws://ADDR:PORT` in Foxglove, over `ssh -L` for a robot.
+    #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1,
+          default_missing_value = viwo_view::DEFAULT_LISTEN)]
+    view: Option<String>,
     /// Read no devices: run the filter and the SLAM on the IMU, wheel and camera topics
     /// another process publishes, e.g. `viwo replay LOG` (the built-in defaults are used
     /// when no config is given).
@@ -115,6 +120,13 @@ fn main() -> ExitCode {
     }
     if args.ros2 {
         cfg.ros2.enabled = true;
+    }
+    if let Some(addr) = args.view {
+        cfg.view.listen = addr;
+        if let Err(e) = viwo_view::parse_listen(&cfg.view.listen) {
+            eprintln!("viwod: --view: {e}");
+            return ExitCode::from(2);
+        }
     }
     if let Some(p) = &path {
         tracing::info!(config = %p.display(), "configuration loaded");

@@ -320,6 +320,12 @@ fn spawn_components(
     if cfg.ros2.enabled {
         threads.push(spawn_ros2(cfg, mode, spawner)?);
     }
+    if !cfg.view.listen.is_empty() {
+        let settings = cfg.view.clone();
+        threads.push(spawner.spawn_component("view", None, move |cx| {
+            crate::view_thread::ViewThread::new(cx.bus, &settings).map_err(|e| e.to_string())
+        })?);
+    }
     tracing::info!(
         namespace = %cfg.bus.namespace,
         mode = ?mode,

@@ -1,0 +1,311 @@
+//! `viwod --sim --view` against a real client of the Foxglove WebSocket protocol: the
+//! Python `websockets` client of `hil-tests/view/client.py` (subprotocol
+//! `foxglove.sdk.v1`) reads `serverInfo` and `advertise`, subscribes to every channel,
+//! decodes each message with `mcap-ros2-support`'s ROS 2 decoder from the advertised
+//! schema (JSON for viwo's own), and joins again late for the latched `/map` and
+//! `/tf_static`. What it decoded is compared with the bus, read at the same time with
+//! `viwo echo`.
+//!
+//! The server listens on 127.0.0.1 only (no discovery protocol: plain TCP on loopback).
+//! Needs the venv of `scripts/setup.sh` (`target/pyenv` with `websockets`,
+//! `mcap-ros2-support` and Pillow); skipped without it unless
+//! `VIWO_REQUIRE_CROSSCHECK=1` (the test command).
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a panic is the failure report
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use viwo_hil_tests::{Daemon, bin, namespace};
+
+fn python() -> Option<PathBuf> {
+    let py = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/pyenv/bin/python");
+    let ok = Command::new(&py)
+        .args(["-c", "import websockets, mcap_ros2._dynamic, PIL"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    ok.then_some(py)
+}
+
+fn echo(ns: &str, topic: &str, out: &Path) -> std::process::Child {
+    Command::new(bin("viwo"))
+        .args(["--namespace", ns, "echo", topic])
+        .stdin(Stdio::null())
+        .stdout(std::fs::File::create(out).unwrap())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+fn json_lines(p: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(p)
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn a_foxglove_client_sees_the_bus_live() {
+    let Some(py) = python() else {
+        assert!(
+            std::env::var_os("VIWO_REQUIRE_CROSSCHECK").is_none(),
+            "VIWO_REQUIRE_CROSSCHECK=1 but target/pyenv lacks websockets / mcap-ros2-support"
+        );
+        println!("skipped: no target/pyenv with websockets (scripts/setup.sh)");
+        return;
+    };
+    let ns = namespace("view");
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (odom_bus, map_bus, statics_bus) = (
+        d.join("odom.jsonl"),
+        d.join("map.jsonl"),
+        d.join("tf_static.jsonl"),
+    );
+    let mut echoes = [
+        echo(&ns, "odom_combined", &odom_bus),
+        echo(&ns, "map", &map_bus),
+        echo(&ns, "tf_static", &statics_bus),
+    ];
+    let cfg = d.join("viwod.toml");
+    std::fs::write(&cfg, "[slam.grid]\npublish_period_s = 2\n").unwrap();
+    let addr = format!("127.0.0.1:{}", free_port());
+    let mut daemon = Daemon::spawn(
+        &["--sim", "--config", cfg.to_str().unwrap(), "--view", &addr],
+        &ns,
+    );
+    assert!(
+        daemon
+            .wait_for_line("viwod running", Duration::from_secs(30))
+            .is_some(),
+        "viwod did not start:\n{}",
+        daemon.lines().join("\n")
+    );
+    // the first keyframes and a grid
+    std::thread::sleep(Duration::from_secs(3));
+    let out = d.join("client.json");
+    let st = Command::new(&py)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("view/client.py"))
+        .args([
+            &format!("ws://{addr}"),
+            out.to_str().unwrap(),
+            "--seconds",
+            "8",
+        ])
+        .status()
+        .unwrap();
+    daemon.signal(libc::SIGINT);
+    let exit = daemon.wait_exit(Duration::from_secs(20));
+    for e in &mut echoes {
+        let _ = e.kill();
+        let _ = e.wait();
+    }
+    assert!(st.success(), "the client failed: {st:?}");
+    assert!(
+        exit.is_some_and(|(s, _)| s.success()),
+        "viwod did not stop cleanly: {exit:?}\n{}",
+        daemon.lines().join("\n")
+    );
+    let c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+
+    // --- the handshake and the channels -------------------------------------------------
+    assert_eq!(c["subprotocol"], "foxglove.sdk.v1");
+    assert_eq!(c["server_info"]["name"], "viwod");
+    let channels: Vec<(String, String, String)> = c["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|ch| {
+            (
+                ch["topic"].as_str().unwrap().to_string(),
+                ch["schemaName"].as_str().unwrap().to_string(),
+                ch["encoding"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    let want = [
+        (
+            "/camera/color/image_raw/compressed",
+            "sensor_msgs/msg/CompressedImage",
+            "cdr",
+        ),
+        ("/camera/depth", "sensor_msgs/msg/Image", "cdr"),
+        ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", "cdr"),
+        ("/imu/data", "sensor_msgs/msg/Imu", "cdr"),
+        ("/map", "nav_msgs/msg/OccupancyGrid", "cdr"),
+        ("/odom", "nav_msgs/msg/Odometry", "cdr"),
+        (
+            "/slam/pose",
+            "geometry_msgs/msg/PoseWithCovarianceStamped",
+            "cdr",
+        ),
+        ("/tf", "tf2_msgs/msg/TFMessage", "cdr"),
+        ("/tf_static", "tf2_msgs/msg/TFMessage", "cdr"),
+        ("/viwo/fusion_health", "viwo::FusionHealth", "json"),
+    ];
+    let want: Vec<(String, String, String)> = want
+        .iter()
+        .map(|(a, b, e)| (a.to_string(), b.to_string(), e.to_string()))
+        .collect();
+    assert_eq!(channels, want);
+    let watched = c["watched_s"].as_f64().unwrap();
+    let topics = &c["topics"];
+    let count = |t: &str| topics[t]["count"].as_u64().unwrap_or(0);
+    println!("received in {watched:.2} s: {topics}");
+
+    // --- /odom: at 50 Hz, every message a bus odometry, value for value -----------------
+    let odom = c["odom"].as_array().unwrap();
+    let rate = odom.len() as f64 / watched;
+    assert!(
+        (45.0..=55.0).contains(&rate),
+        "/odom at {rate:.1} Hz, configured 50"
+    );
+    let bus: HashMap<u64, serde_json::Value> = json_lines(&odom_bus)
+        .into_iter()
+        .map(|v| (v["t_host_ns"].as_u64().unwrap(), v))
+        .collect();
+    for o in odom {
+        let t = o[0].as_u64().unwrap();
+        assert_eq!(o[1].as_u64(), Some(t), "log time = header stamp");
+        assert_eq!(
+            (o[2].as_str(), o[3].as_str()),
+            (Some("odom"), Some("base_link"))
+        );
+        let b = bus
+            .get(&t)
+            .unwrap_or_else(|| panic!("/odom at {t} is not a bus odom_combined stamp"));
+        let pos = b["position_m"].as_array().unwrap();
+        let q = b["orientation_xyzw"].as_array().unwrap();
+        for (i, v) in pos.iter().chain(q).enumerate() {
+            let got = o[4 + i].as_f64().unwrap();
+            assert!(
+                (got - v.as_f64().unwrap()).abs() <= 1e-12,
+                "field {i} at {t}: view {got} vs bus {v}"
+            );
+        }
+    }
+    println!(
+        "/odom: {} messages ({rate:.1} Hz), each a bus odometry exactly",
+        odom.len()
+    );
+
+    // --- the other streams at their rates -----------------------------------------------
+    let imu_rate = count("/imu/data") as f64 / watched;
+    assert!(imu_rate > 180.0, "/imu/data at {imu_rate:.1} Hz");
+    assert!(
+        count("/slam/pose") as f64 / watched > 10.0,
+        "/slam/pose: {}",
+        count("/slam/pose")
+    );
+    assert!(
+        count("/diagnostics") >= 6,
+        "/diagnostics: {}",
+        count("/diagnostics")
+    );
+    assert!(c["fusion_health"]["imu_accepted"].as_u64().unwrap() > 0);
+    let images = c["images"].as_array().unwrap();
+    let jpeg_rate = images.len() as f64 / watched;
+    assert!(
+        (4.0..=6.0).contains(&jpeg_rate),
+        "JPEG at {jpeg_rate:.1} Hz, configured 5"
+    );
+    for im in images {
+        assert_eq!(im["size"], serde_json::json!([640, 480]), "{im}");
+        assert!(
+            im["distinct"].as_u64().unwrap() > 16,
+            "a uniform image: {im}"
+        );
+    }
+    let depth = c["depth"].as_array().unwrap();
+    assert!(
+        !depth.is_empty() && depth.len() as f64 / watched <= 1.5,
+        "{} depth images",
+        depth.len()
+    );
+    for dm in depth {
+        assert_eq!(
+            (dm["width"].as_u64(), dm["height"].as_u64()),
+            (Some(640), Some(480))
+        );
+        assert_eq!(dm["encoding"], "16UC1");
+        assert_eq!(dm["bytes"].as_u64(), Some(640 * 480 * 2));
+    }
+    let tf: Vec<String> = c["tf"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p.to_string())
+        .collect();
+    assert!(
+        tf.contains(&r#"["odom","base_link"]"#.to_string()),
+        "{tf:?}"
+    );
+    assert!(tf.contains(&r#"["map","odom"]"#.to_string()), "{tf:?}");
+
+    // --- /map: the bus's grids, cell counts and all -------------------------------------
+    let bus_maps: HashMap<u64, serde_json::Value> = json_lines(&map_bus)
+        .into_iter()
+        .map(|v| (v["t_host_ns"].as_u64().unwrap(), v))
+        .collect();
+    let maps = c["maps"].as_array().unwrap();
+    assert!(
+        maps.len() >= 2,
+        "{} grids in 8 s at a 2 s period",
+        maps.len()
+    );
+    let check_grid = |g: &serde_json::Value| {
+        let t = g["stamp_ns"].as_u64().unwrap();
+        let b = bus_maps
+            .get(&t)
+            .unwrap_or_else(|| panic!("a /map at {t} that the bus never had"));
+        for k in ["width", "height", "free", "occupied"] {
+            assert_eq!(g[k], b[k], "{k}: view {g} vs bus {b}");
+        }
+        assert!(b["occupied"].as_u64().unwrap() > 0, "an empty grid: {b}");
+        assert_eq!(g["frame_id"], "map");
+    };
+    maps.iter().for_each(check_grid);
+
+    // --- a late joiner gets the latched channels at once --------------------------------
+    let late = &c["late"];
+    println!("late joiner: {late}");
+    assert!(late["after_s"].as_f64().unwrap() < 2.0, "{late}");
+    let late_maps = late["maps"].as_array().unwrap();
+    assert!(!late_maps.is_empty(), "no /map for a late subscriber");
+    late_maps.iter().for_each(check_grid);
+    let mut bus_statics: Vec<String> = json_lines(&statics_bus)
+        .iter()
+        .map(|b| {
+            format!(
+                r#"["{}","{}"]"#,
+                b["parent"].as_str().unwrap(),
+                b["child"].as_str().unwrap()
+            )
+        })
+        .collect();
+    bus_statics.sort();
+    bus_statics.dedup();
+    for statics in [&c["tf_static"], &late["tf_static"]] {
+        let got: Vec<String> = statics
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p.to_string())
+            .collect();
+        assert_eq!(got, bus_statics, "/tf_static against the bus's mounts");
+    }
+}

@@ -1,0 +1,172 @@
+#!/usr/bin/env python3
+"""A Foxglove WebSocket client for viwod's live view (`hil-tests/tests/view.rs`).
+
+Connects with the subprotocol `foxglove.sdk.v1`, reads `serverInfo` and `advertise`,
+subscribes to every channel for SECONDS and decodes each message: CDR with the ROS 2
+decoder of `mcap-ros2-support` built from the advertised schema, JSON as JSON, JPEG with
+Pillow. Then, as a late joiner on a second connection, subscribes to `/map` and
+`/tf_static` only and records what it gets within 3 s. Writes a JSON summary to OUT.
+
+    client.py URL OUT [--seconds S] [--channels N]
+"""
+
+import argparse
+import asyncio
+import io
+import json
+import struct
+import time
+
+import websockets
+from mcap_ros2._dynamic import generate_dynamic
+from PIL import Image
+
+SUBPROTOCOL = "foxglove.sdk.v1"
+MESSAGE_DATA = 0x01
+
+
+def stamp_ns(header):
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+async def handshake(ws, want_channels):
+    info, channels = None, {}
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and (info is None or len(channels) < want_channels):
+        msg = await asyncio.wait_for(ws.recv(), deadline - time.monotonic())
+        if isinstance(msg, str):
+            m = json.loads(msg)
+            if m["op"] == "serverInfo":
+                info = m
+            elif m["op"] == "advertise":
+                for c in m["channels"]:
+                    channels[c["id"]] = c
+    return info, channels
+
+
+def decoder_of(c):
+    if c["encoding"] == "cdr":
+        return generate_dynamic(c["schemaName"], c["schema"])[c["schemaName"]]
+    if c["encoding"] == "json":
+        return lambda b: json.loads(b)
+    raise ValueError(f"{c['topic']}: unknown encoding {c['encoding']}")
+
+
+def grid_summary(m):
+    data = list(m.data)
+    return {
+        "stamp_ns": stamp_ns(m.header), "frame_id": m.header.frame_id,
+        "width": m.info.width, "height": m.info.height, "resolution": m.info.resolution,
+        "origin": [m.info.origin.position.x, m.info.origin.position.y],
+        "free": sum(1 for v in data if v == 0),
+        "occupied": sum(1 for v in data if v == 100),
+        "unknown": sum(1 for v in data if v == -1),
+    }
+
+
+def tf_pairs(m):
+    return sorted({(t.header.frame_id, t.child_frame_id) for t in m.transforms})
+
+
+async def watch(url, seconds, want_channels):
+    out = {"topics": {}, "odom": [], "maps": [], "tf": [], "tf_static": [], "images": [],
+           "depth": [], "slam_pose": [], "diagnostics": [], "fusion_health": None}
+    async with websockets.connect(url, subprotocols=[SUBPROTOCOL], max_size=None) as ws:
+        out["subprotocol"] = ws.subprotocol
+        info, channels = await handshake(ws, want_channels)
+        out["server_info"] = info
+        out["channels"] = sorted(
+            ({"topic": c["topic"], "encoding": c["encoding"], "schemaName": c["schemaName"],
+              "schemaEncoding": c.get("schemaEncoding")} for c in channels.values()),
+            key=lambda c: c["topic"])
+        subs = {i + 1: c for i, c in enumerate(sorted(channels.values(), key=lambda c: c["id"]))}
+        decoders = {sid: decoder_of(c) for sid, c in subs.items()}
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": sid, "channelId": c["id"]} for sid, c in subs.items()]}))
+        t_first = None
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                msg = await asyncio.wait_for(ws.recv(), max(0.01, end - time.monotonic()))
+            except asyncio.TimeoutError:
+                break
+            if isinstance(msg, str) or msg[0] != MESSAGE_DATA:
+                continue
+            sid, log_time = struct.unpack_from("<IQ", msg, 1)
+            payload = msg[13:]
+            topic = subs[sid]["topic"]
+            t = out["topics"].setdefault(topic, {"count": 0, "bytes": 0, "first_log_ns": log_time})
+            t["count"] += 1
+            t["bytes"] += len(payload)
+            t["last_log_ns"] = log_time
+            t_first = t_first or time.monotonic()
+            m = decoders[sid](payload)
+            if topic == "/odom":
+                p, q = m.pose.pose.position, m.pose.pose.orientation
+                out["odom"].append([stamp_ns(m.header), log_time, m.header.frame_id,
+                                    m.child_frame_id, p.x, p.y, p.z, q.x, q.y, q.z, q.w])
+            elif topic == "/map":
+                out["maps"].append(grid_summary(m))
+            elif topic == "/tf":
+                out["tf"] = sorted(set(map(tuple, out["tf"])) | set(tf_pairs(m)))
+            elif topic == "/tf_static":
+                out["tf_static"] = tf_pairs(m)
+            elif topic == "/camera/color/image_raw/compressed":
+                img = Image.open(io.BytesIO(bytes(m.data)))
+                img.load()
+                out["images"].append({"stamp_ns": stamp_ns(m.header), "format": m.format,
+                                      "size": list(img.size), "mode": img.mode,
+                                      "distinct": sum(1 for n in img.convert("L").histogram() if n)})
+            elif topic == "/camera/depth":
+                out["depth"].append({"stamp_ns": stamp_ns(m.header), "width": m.width,
+                                     "height": m.height, "encoding": m.encoding,
+                                     "bytes": len(m.data)})
+            elif topic == "/slam/pose":
+                out["slam_pose"].append(stamp_ns(m.header))
+            elif topic == "/diagnostics":
+                out["diagnostics"] += [s.name for s in m.status]
+            elif topic == "/viwo/fusion_health":
+                out["fusion_health"] = m
+        out["watched_s"] = time.monotonic() - (t_first or time.monotonic())
+    # A late joiner: the latched channels are sent again to a new subscriber.
+    late = {"maps": [], "tf_static": []}
+    async with websockets.connect(url, subprotocols=[SUBPROTOCOL], max_size=None) as ws:
+        _, channels = await handshake(ws, want_channels)
+        by_topic = {c["topic"]: c for c in channels.values()}
+        subs = {1: by_topic["/map"], 2: by_topic["/tf_static"]}
+        decoders = {sid: decoder_of(c) for sid, c in subs.items()}
+        t0 = time.monotonic()
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": sid, "channelId": c["id"]} for sid, c in subs.items()]}))
+        while time.monotonic() - t0 < 3 and not (late["maps"] and late["tf_static"]):
+            try:
+                msg = await asyncio.wait_for(ws.recv(), 0.5)
+            except asyncio.TimeoutError:
+                continue
+            if isinstance(msg, str) or msg[0] != MESSAGE_DATA:
+                continue
+            sid, _ = struct.unpack_from("<IQ", msg, 1)
+            m = decoders[sid](msg[13:])
+            if sid == 1:
+                late["maps"].append(grid_summary(m))
+            else:
+                late["tf_static"] = tf_pairs(m)
+        late["after_s"] = time.monotonic() - t0
+    out["late"] = late
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("url")
+    ap.add_argument("out")
+    ap.add_argument("--seconds", type=float, default=8.0)
+    ap.add_argument("--channels", type=int, default=10)
+    a = ap.parse_args()
+    out = asyncio.run(watch(a.url, a.seconds, a.channels))
+    with open(a.out, "w") as f:
+        json.dump(out, f)
+
+
+if __name__ == "__main__":
+    main()
