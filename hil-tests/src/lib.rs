@@ -95,6 +95,11 @@ impl Daemon {
         }
     }
 
+    /// The process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     /// Waits until a stderr line contains `pat`; returns it.
     pub fn wait_for_line(&self, pat: &str, timeout: Duration) -> Option<String> {
         let clock = MonotonicClock::new();

@@ -309,3 +309,201 @@ fn a_foxglove_client_sees_the_bus_live() {
         assert_eq!(got, bus_statics, "/tf_static against the bus's mounts");
     }
 }
+
+/// utime + stime of each of `pid`'s threads, s, by thread name.
+fn thread_cpu(pid: u32) -> HashMap<String, f64> {
+    let tick = 100.0; // USER_HZ
+    let mut out = HashMap::new();
+    for t in std::fs::read_dir(format!("/proc/{pid}/task"))
+        .unwrap()
+        .flatten()
+    {
+        let stat = std::fs::read_to_string(t.path().join("stat")).unwrap_or_default();
+        let name = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default();
+        let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else {
+            continue;
+        };
+        let f: Vec<&str> = rest.split_whitespace().collect();
+        // fields 14 and 15 of stat (utime, stime) are 11 and 12 after the ')'
+        let used =
+            (f[11].parse::<f64>().unwrap_or(0.0) + f[12].parse::<f64>().unwrap_or(0.0)) / tick;
+        *out.entry(name.trim().to_string()).or_insert(0.0) += used;
+    }
+    out
+}
+
+fn rss_mb(pid: u32) -> f64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .unwrap_or_default()
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next()?.parse::<f64>().ok())
+        .map_or(0.0, |kb| kb / 1024.0)
+}
+
+/// The largest step between consecutive stamps inside [a, b], ms.
+fn max_gap_ms(stamps: &[u64], a: u64, b: u64) -> f64 {
+    stamps
+        .windows(2)
+        .filter(|w| w[0] >= a && w[1] <= b)
+        .map(|w| (w[1] - w[0]) as f64 * 1e-6)
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn a_client_that_stops_reading_delays_nobody() {
+    let Some(py) = python() else {
+        assert!(
+            std::env::var_os("VIWO_REQUIRE_CROSSCHECK").is_none(),
+            "VIWO_REQUIRE_CROSSCHECK=1 but target/pyenv lacks websockets / mcap-ros2-support"
+        );
+        println!("skipped: no target/pyenv with websockets (scripts/setup.sh)");
+        return;
+    };
+    let ns = namespace("view-load");
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let imu_bus = d.join("imu.jsonl");
+    let mut echo_imu = echo(&ns, "imu", &imu_bus);
+    let addr = format!("127.0.0.1:{}", free_port());
+    // a small queue, so that ten seconds of not reading overflow it
+    let cfg = d.join("viwod.toml");
+    std::fs::write(&cfg, "[view]\nclient_queue = 256\n").unwrap();
+    let mut daemon = Daemon::spawn(
+        &["--sim", "--config", cfg.to_str().unwrap(), "--view", &addr],
+        &ns,
+    );
+    assert!(
+        daemon
+            .wait_for_line("viwod running", Duration::from_secs(30))
+            .is_some(),
+        "viwod did not start:\n{}",
+        daemon.lines().join("\n")
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    let pid = daemon.pid();
+    let cpu0 = thread_cpu(pid);
+    let t0 = std::time::SystemTime::now();
+    let rss0 = rss_mb(pid);
+    let out = d.join("client.json");
+    // 60 s subscribed to everything; from 20 s on, 10 s without reading
+    let mut client = Command::new(&py)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("view/client.py"))
+        .args([&format!("ws://{addr}"), out.to_str().unwrap()])
+        .args([
+            "--seconds",
+            "60",
+            "--stall-at",
+            "20",
+            "--stall-s",
+            "10",
+            "--no-late",
+        ])
+        .spawn()
+        .unwrap();
+    let mut rss_max = rss0;
+    let st = loop {
+        if let Some(st) = client.try_wait().unwrap() {
+            break st;
+        }
+        rss_max = rss_max.max(rss_mb(pid));
+        std::thread::sleep(Duration::from_millis(500));
+    };
+    let wall = t0.elapsed().unwrap().as_secs_f64();
+    let cpu1 = thread_cpu(pid);
+    daemon.signal(libc::SIGINT);
+    let exit = daemon.wait_exit(Duration::from_secs(20));
+    let _ = echo_imu.kill();
+    let _ = echo_imu.wait();
+    assert!(st.success(), "the client failed: {st:?}");
+    assert!(exit.is_some_and(|(s, _)| s.success()), "viwod: {exit:?}");
+    let c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+
+    // --- the client fell behind: the server dropped its messages ------------------------
+    let stall = c["stall"].as_array().expect("the client did not stall");
+    let (s0, s1) = (stall[0].as_u64().unwrap(), stall[1].as_u64().unwrap());
+    let odom: Vec<u64> = c["odom"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| o[0].as_u64().unwrap())
+        .collect();
+    let expected = ((odom.last().unwrap() - odom[0]) as f64 * 1e-9 * 50.0).round() as u64 + 1;
+    let missing = expected.saturating_sub(odom.len() as u64);
+    let gap = max_gap_ms(&odom, 0, u64::MAX);
+    println!(
+        "client: {} /odom messages of {expected} at 50 Hz, {missing} dropped for it by the \
+         server (the largest gap {:.0} ms) during a {:.1} s stall; {} messages in all",
+        odom.len(),
+        gap,
+        (s1 - s0) as f64 * 1e-9,
+        c["topics"]
+            .as_object()
+            .unwrap()
+            .values()
+            .map(|t| t["count"].as_u64().unwrap())
+            .sum::<u64>()
+    );
+    assert!(
+        missing > 50 && gap > 1000.0,
+        "a client that did not read for 10 s got its messages late instead of losing them \
+         ({missing} missing, largest gap {gap:.0} ms)"
+    );
+    // and it is served again after the stall
+    assert!(
+        odom.iter().filter(|&&t| t > s1).count() > 1000,
+        "the client got little after its stall"
+    );
+
+    // --- nobody else waited: the IMU on the bus lost nothing ----------------------------
+    let imu: Vec<(u64, u64)> = json_lines(&imu_bus)
+        .iter()
+        .map(|v| (v["seq"].as_u64().unwrap(), v["t_host_ns"].as_u64().unwrap()))
+        .collect();
+    let lost: u64 = imu
+        .windows(2)
+        .map(|w| w[1].0.saturating_sub(w[0].0 + 1))
+        .sum();
+    let stamps: Vec<u64> = imu.iter().map(|s| s.1).collect();
+    let before = max_gap_ms(&stamps, s0 - 10_000_000_000, s0);
+    let during = max_gap_ms(&stamps, s0, s1);
+    println!(
+        "bus imu: {} samples, {lost} lost; largest gap {before:.1} ms in the 10 s before the \
+         stall, {during:.1} ms during it",
+        imu.len()
+    );
+    assert_eq!(
+        lost, 0,
+        "IMU samples lost on the bus while a view client stalled"
+    );
+    let rate = (imu.len() - 1) as f64 / ((stamps.last().unwrap() - stamps[0]) as f64 * 1e-9);
+    assert!((195.0..=205.0).contains(&rate), "bus imu at {rate:.1} Hz");
+
+    // --- bounded memory, and what the view costs ----------------------------------------
+    println!("viwod RSS {rss0:.1} MB before the client, at most {rss_max:.1} MB during its 60 s");
+    assert!(
+        rss_max - rss0 < 64.0,
+        "viwod grew by {:.1} MB with one stalled client",
+        rss_max - rss0
+    );
+    let used = |n: &str| cpu1.get(n).copied().unwrap_or(0.0) - cpu0.get(n).copied().unwrap_or(0.0);
+    let view = used("viwod-view");
+    let all: f64 = cpu1.keys().map(|n| used(n)).sum();
+    let server: f64 = cpu1
+        .keys()
+        .filter(|n| n.starts_with("tokio") || n.contains("foxglove"))
+        .map(|n| used(n))
+        .sum();
+    println!(
+        "CPU over {wall:.1} s with the client: view thread {:.1} %, the server's threads {:.1} % \
+         of a core; viwod {:.1} %; per thread: {:?}",
+        100.0 * view / wall,
+        100.0 * server / wall,
+        100.0 * all / wall,
+        cpu1.keys()
+            .map(|n| (n.clone(), (used(n) * 100.0).round() / 100.0))
+            .collect::<Vec<_>>()
+    );
+    assert!(cpu1.contains_key("viwod-view"), "no view thread: {cpu1:?}");
+}

@@ -7,13 +7,18 @@ decoder of `mcap-ros2-support` built from the advertised schema, JSON as JSON, J
 Pillow. Then, as a late joiner on a second connection, subscribes to `/map` and
 `/tf_static` only and records what it gets within 3 s. Writes a JSON summary to OUT.
 
-    client.py URL OUT [--seconds S] [--channels N]
+    client.py URL OUT [--seconds S] [--channels N] [--stall-at S --stall-s S] [--no-late]
+
+With --stall-at, the client stops reading STALL-S seconds after the first STALL-AT
+seconds of messages (a client on a stalled link): the server must drop its messages, not
+hold anyone up. The stall's start and end (CLOCK_MONOTONIC, the bus's clock) are in OUT.
 """
 
 import argparse
 import asyncio
 import io
 import json
+import socket
 import struct
 import time
 
@@ -68,10 +73,17 @@ def tf_pairs(m):
     return sorted({(t.header.frame_id, t.child_frame_id) for t in m.transforms})
 
 
-async def watch(url, seconds, want_channels):
+async def watch(url, seconds, want_channels, stall_at=None, stall_s=0.0, late_join=True):
     out = {"topics": {}, "odom": [], "maps": [], "tf": [], "tf_static": [], "images": [],
            "depth": [], "slam_pose": [], "diagnostics": [], "fusion_health": None}
-    async with websockets.connect(url, subprotocols=[SUBPROTOCOL], max_size=None) as ws:
+    # A link of modest capacity: the kernel's receive buffer is not allowed to grow to
+    # megabytes on loopback, so a client that stops reading backs up into the server.
+    host, port = url.split("//", 1)[1].rsplit(":", 1)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 64 * 1024)
+    sock.connect((host, int(port)))
+    async with websockets.connect(url, sock=sock, subprotocols=[SUBPROTOCOL],
+                                  max_size=None) as ws:
         out["subprotocol"] = ws.subprotocol
         info, channels = await handshake(ws, want_channels)
         out["server_info"] = info
@@ -100,6 +112,10 @@ async def watch(url, seconds, want_channels):
             t["bytes"] += len(payload)
             t["last_log_ns"] = log_time
             t_first = t_first or time.monotonic()
+            if stall_at is not None and "stall" not in out and time.monotonic() - t_first >= stall_at:
+                t0 = time.clock_gettime_ns(time.CLOCK_MONOTONIC)
+                await asyncio.sleep(stall_s)  # nothing read: the socket backs up
+                out["stall"] = [t0, time.clock_gettime_ns(time.CLOCK_MONOTONIC)]
             m = decoders[sid](payload)
             if topic == "/odom":
                 p, q = m.pose.pose.position, m.pose.pose.orientation
@@ -128,6 +144,8 @@ async def watch(url, seconds, want_channels):
             elif topic == "/viwo/fusion_health":
                 out["fusion_health"] = m
         out["watched_s"] = time.monotonic() - (t_first or time.monotonic())
+    if not late_join:
+        return out
     # A late joiner: the latched channels are sent again to a new subscriber.
     late = {"maps": [], "tf_static": []}
     async with websockets.connect(url, subprotocols=[SUBPROTOCOL], max_size=None) as ws:
@@ -162,8 +180,11 @@ def main():
     ap.add_argument("out")
     ap.add_argument("--seconds", type=float, default=8.0)
     ap.add_argument("--channels", type=int, default=10)
+    ap.add_argument("--stall-at", type=float)
+    ap.add_argument("--stall-s", type=float, default=10.0)
+    ap.add_argument("--no-late", action="store_true")
     a = ap.parse_args()
-    out = asyncio.run(watch(a.url, a.seconds, a.channels))
+    out = asyncio.run(watch(a.url, a.seconds, a.channels, a.stall_at, a.stall_s, not a.no_late))
     with open(a.out, "w") as f:
         json.dump(out, f)
 
