@@ -18,6 +18,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
+use viwo_core::time::{Clock, MonotonicClock};
 use viwo_hil_tests::{Daemon, bin, namespace};
 
 fn python() -> Option<PathBuf> {
@@ -383,7 +384,8 @@ fn a_client_that_stops_reading_delays_nobody() {
     std::thread::sleep(Duration::from_secs(2));
     let pid = daemon.pid();
     let cpu0 = thread_cpu(pid);
-    let t0 = std::time::SystemTime::now();
+    let clock = MonotonicClock::new();
+    let t0 = clock.now_ns();
     let rss0 = rss_mb(pid);
     let out = d.join("client.json");
     // 60 s subscribed to everything; from 20 s on, 10 s without reading
@@ -409,7 +411,7 @@ fn a_client_that_stops_reading_delays_nobody() {
         rss_max = rss_max.max(rss_mb(pid));
         std::thread::sleep(Duration::from_millis(500));
     };
-    let wall = t0.elapsed().unwrap().as_secs_f64();
+    let wall = (clock.now_ns() - t0) as f64 * 1e-9;
     let cpu1 = thread_cpu(pid);
     daemon.signal(libc::SIGINT);
     let exit = daemon.wait_exit(Duration::from_secs(20));
