@@ -7,21 +7,34 @@
 //! gives back. One grid is in the works at a time: a busy worker makes the SLAM thread
 //! skip a period, never wait, and neither side ever blocks on the other (so stopping
 //! cannot hang on a full channel).
+//!
+//! A grid is rebuilt whole (the poses move with every optimization), so its cost grows
+//! with the map: the next job waits at least [`IDLE_PER_BUILD`] times as long as the
+//! last build took, which holds the worker to a fifth of a core however large the map
+//! (measured with a view client on `viwod --sim`: the worker took 52 % of a core at a
+//! 1 s period before this bound).
 
 use std::collections::{HashMap, HashSet};
 use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError};
 
 use nalgebra::Isometry3;
 use viwo_bus::{BusError, MAX_MAP_CELLS, MapGrid, Publisher};
+use viwo_core::time::{Clock, MonotonicClock};
 use viwo_slam::db::CloudPoint;
 use viwo_slam::map::{Cell, GridConfig, OccupancyGrid};
 use viwo_slam::{GridSources, Slam, SlamError};
+
+/// After a build that took T, the next job is handed over no sooner than this many T
+/// after the last one: the worker's share of a core stays at most 1 / (1 + this).
+pub const IDLE_PER_BUILD: u64 = 4;
 
 /// A grid the worker built, with what it was built from.
 struct Built {
     grid: Result<OccupancyGrid, String>,
     keyframes: usize,
     newest_t_ns: i64,
+    /// How long the build took, ns.
+    build_ns: u64,
 }
 
 /// The SLAM thread's side of the grid worker.
@@ -34,6 +47,8 @@ pub struct MapBuilder {
     from_worker: Receiver<Built>,
     /// A job was handed over and its grid not taken back yet.
     in_flight: bool,
+    /// The least time between two jobs, from the last build's duration.
+    min_gap_ns: u64,
     worker: Option<std::thread::JoinHandle<()>>,
     publisher: Publisher<MapGrid>,
     seq: u64,
@@ -79,6 +94,7 @@ impl MapBuilder {
             to_worker: Some(to_worker),
             from_worker,
             in_flight: false,
+            min_gap_ns: 0,
             worker: Some(worker),
             publisher,
             seq: 0,
@@ -98,6 +114,7 @@ impl MapBuilder {
         match self.from_worker.try_recv() {
             Ok(b) => {
                 self.in_flight = false;
+                self.min_gap_ns = b.build_ns.saturating_mul(IDLE_PER_BUILD + 1);
                 self.publish(b)?;
             }
             Err(TryRecvError::Empty) => {}
@@ -120,7 +137,7 @@ impl MapBuilder {
         match tx.try_send(src) {
             Ok(()) => {
                 self.in_flight = true;
-                self.next_ns = now_ns.saturating_add(self.period_ns);
+                self.next_ns = now_ns.saturating_add(self.period_ns.max(self.min_gap_ns));
                 self.known.extend(new);
                 let ids = pose_ids(&poses);
                 self.known.retain(|id| ids.contains(id));
@@ -188,7 +205,9 @@ pub enum MapBuildError {
 
 fn worker(cfg: &GridConfig, rx: &Receiver<GridSources>, tx: &SyncSender<Built>) {
     let mut clouds: HashMap<u64, Vec<CloudPoint>> = HashMap::new();
+    let clock = MonotonicClock::new();
     while let Ok(src) = rx.recv() {
+        let t0 = clock.now_ns();
         clouds.extend(src.clouds);
         let ids = pose_ids(&src.poses);
         clouds.retain(|id, _| ids.contains(id));
@@ -201,6 +220,7 @@ fn worker(cfg: &GridConfig, rx: &Receiver<GridSources>, tx: &SyncSender<Built>) 
             grid,
             keyframes: src.poses.len(),
             newest_t_ns: src.newest_t_ns,
+            build_ns: clock.now_ns().saturating_sub(t0),
         };
         if tx.send(built).is_err() {
             return;
