@@ -655,6 +655,34 @@ mod tests {
         );
     }
 
+    /// Every topic the shipped Foxglove layout shows is one the view serves.
+    #[test]
+    fn the_layout_shows_served_channels_only() {
+        let text = include_str!("../foxglove-layout.json");
+        let layout: serde_json::Value = serde_json::from_str(text).unwrap();
+        let served: Vec<String> = daemon_channels().into_iter().map(|c| c.topic).collect();
+        fn strings(v: &serde_json::Value, out: &mut Vec<String>) {
+            match v {
+                serde_json::Value::String(s) => out.push(s.clone()),
+                serde_json::Value::Array(a) => a.iter().for_each(|v| strings(v, out)),
+                serde_json::Value::Object(o) => o.iter().for_each(|(k, v)| {
+                    out.push(k.clone());
+                    strings(v, out);
+                }),
+                _ => {}
+            }
+        }
+        let mut all = Vec::new();
+        strings(&layout, &mut all);
+        let topics: Vec<&String> = all.iter().filter(|s| s.starts_with('/')).collect();
+        assert!(topics.len() >= 8, "{topics:?}");
+        for t in topics {
+            // a message path: the topic, then `.field`
+            let topic = t.split('.').next().unwrap_or(t);
+            assert!(served.iter().any(|s| s == topic), "{t} is not a channel of the view");
+        }
+    }
+
     #[test]
     fn a_port_in_use_is_a_clear_error() {
         let a = ViewServer::start("127.0.0.1:0", 64, "a", &daemon_channels()).unwrap();
