@@ -139,7 +139,7 @@ fn uses_bus(cmd: &Cmd) -> bool {
         | Cmd::Snapshot(_)
         | Cmd::Soak(_) => true,
         Cmd::Sim { cmd } => cmd.uses_bus(),
-        Cmd::Replay(a) => !a.pipeline,
+        Cmd::Replay(a) => !a.pipeline && a.view.is_none(),
         _ => false,
     }
 }

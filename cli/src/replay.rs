@@ -1,5 +1,6 @@
-//! `viwo replay FILE [--rate X] [--loop]` (the log back onto the bus) and `viwo replay
-//! --pipeline FILE` (offline through the daemon's filter and SLAM).
+//! `viwo replay FILE [--rate X] [--loop]` (the log back onto the bus), `viwo replay FILE
+//! --view [ADDR:PORT]` (the log to Foxglove clients, as the live view serves a robot) and
+//! `viwo replay --pipeline FILE` (offline through the daemon's filter and SLAM).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -44,6 +45,12 @@ pub struct ReplayArgs {
     /// With --pipeline: only the filter, not the SLAM, even if the log has frames.
     #[arg(long, requires = "pipeline")]
     no_slam: bool,
+    /// Serve the log to Foxglove clients on ADDR:PORT at the recorded pace (× --rate)
+    /// instead of publishing it on the bus, as `viwod --view` serves a robot (without a
+    /// value 127.0.0.1:8765). Scrubbing back and forth stays Foxglove's, with the file.
+    #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1, conflicts_with = "pipeline",
+          default_missing_value = viwo_view::DEFAULT_LISTEN)]
+    pub view: Option<String>,
 }
 
 /// `viwo replay`: onto the bus, or with `--pipeline` offline.
@@ -57,8 +64,110 @@ pub fn run(ns: &str, a: ReplayArgs, stop: impl FnOnce() -> Result<Arc<AtomicBool
             no_slam: a.no_slam,
         };
         pipeline(&a.file, &args)
+    } else if let Some(addr) = &a.view {
+        serve(&a.file, addr, a.rate, a.looping, &*stop()?)
     } else {
         replay(ns, &a.file, a.rate, a.looping, stop()?)
+    }
+}
+
+/// The live view's name for a field-log topic, where the two differ (so that the layout
+/// made for the live view, `view/foxglove-layout.json`, shows a log too).
+fn view_topic(log_topic: &str) -> &str {
+    match log_topic {
+        "/odom_combined" => viwo_view::topics::ODOM,
+        "/viwo/visual_pose" => viwo_view::topics::SLAM_POSE,
+        "/imu" => viwo_view::topics::IMU,
+        t => t,
+    }
+}
+
+/// `viwo replay FILE --view ADDR:PORT`: every message of the log, as logged (its own
+/// schemas and encodings), to Foxglove WebSocket clients at the recorded pace.
+fn serve(path: &Path, addr: &str, rate: f64, looping: bool, stop: &AtomicBool) -> Result<()> {
+    if !(rate > 0.0 && rate.is_finite()) {
+        bail!("--rate must be > 0, got {rate}");
+    }
+    let log = LogFile::open(path)?;
+    let mut server = viwo_view::ViewServer::start(addr, 4096, "viwo replay", &[])
+        .with_context(|| format!("serving {}", path.display()))?;
+    eprintln!(
+        "serving {} on ws://{addr} (port {}; open it in Foxglove)",
+        path.display(),
+        server.port()
+    );
+    // Advertised at once where the summary lists them; the rest as they come.
+    let mut refused = std::collections::HashSet::new();
+    for (topic, message_encoding, schema_name, schema_encoding, schema) in log.summary_channels() {
+        let def = viwo_view::ChannelDef {
+            topic: view_topic(&topic).to_string(),
+            message_encoding,
+            schema_name,
+            schema_encoding,
+            schema,
+        };
+        if let Err(e) = server.add_channel(&def) {
+            eprintln!("{}: {topic} not served: {e}", path.display());
+            refused.insert(def.topic);
+        }
+    }
+    let clock = MonotonicClock::new();
+    // Nobody watching, nothing to show: the log starts when the first client is there
+    // (and has had a second to subscribe its panels).
+    eprintln!(
+        "{} channels; waiting for a client (Ctrl-C to stop)",
+        log.summary_channels().len()
+    );
+    while server.clients() == 0 {
+        if stop.load(Ordering::Relaxed) {
+            return Ok(());
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    std::thread::sleep(std::time::Duration::from_secs(1));
+    let mut pass = 0u64;
+    loop {
+        pass += 1;
+        let t_start = clock.now_ns();
+        let mut t_log0: Option<u64> = None;
+        let mut sent = 0u64;
+        for m in log.messages()? {
+            if stop.load(Ordering::Relaxed) {
+                return Ok(());
+            }
+            let topic = view_topic(m.topic());
+            if refused.contains(topic) {
+                continue;
+            }
+            if !server.has_channel(topic) {
+                let (name, enc, data) = m.schema();
+                let def = viwo_view::ChannelDef {
+                    topic: topic.to_string(),
+                    message_encoding: m.message_encoding().to_string(),
+                    schema_name: name.to_string(),
+                    schema_encoding: enc.to_string(),
+                    schema: data.to_vec(),
+                };
+                if let Err(e) = server.add_channel(&def) {
+                    eprintln!("{}: {topic} not served: {e}", path.display());
+                    refused.insert(topic.to_string());
+                    continue;
+                }
+            }
+            let t = m.log_time_ns();
+            let t0 = *t_log0.get_or_insert(t);
+            clock.sleep_until_ns(t_start + (t.saturating_sub(t0) as f64 / rate) as u64);
+            server.log(topic, t, m.data(), None);
+            sent += 1;
+        }
+        eprintln!(
+            "served {sent} messages in {:.2} s to {} client(s), pass {pass}",
+            clock.secs_since(t_start),
+            server.clients()
+        );
+        if !looping {
+            return Ok(());
+        }
     }
 }
 

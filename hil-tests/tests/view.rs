@@ -509,3 +509,112 @@ fn a_client_that_stops_reading_delays_nobody() {
     );
     assert!(cpu1.contains_key("viwod-view"), "no view thread: {cpu1:?}");
 }
+
+#[test]
+fn a_field_log_is_served_to_a_foxglove_client() {
+    let Some(py) = python() else {
+        assert!(
+            std::env::var_os("VIWO_REQUIRE_CROSSCHECK").is_none(),
+            "VIWO_REQUIRE_CROSSCHECK=1 but target/pyenv lacks websockets / mcap-ros2-support"
+        );
+        println!("skipped: no target/pyenv with websockets (scripts/setup.sh)");
+        return;
+    };
+    let ns = namespace("view-replay");
+    let dir = tempfile::tempdir().unwrap();
+    let logs = dir.path().join("log");
+    let mut daemon = Daemon::spawn(
+        &[
+            "--sim",
+            "--log-dir",
+            logs.to_str().unwrap(),
+            "--duration",
+            "6",
+        ],
+        &ns,
+    );
+    let exit = daemon.wait_exit(Duration::from_secs(60));
+    assert!(exit.is_some_and(|(s, _)| s.success()), "viwod: {exit:?}");
+    let file = std::fs::read_dir(&logs)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| {
+            p.extension().is_some_and(|e| e == "mcap") && !p.to_string_lossy().contains(".camera.")
+        })
+        .expect("a field log");
+    let log = viwo_record::LogFile::open(&file).unwrap();
+    let info = log.info().unwrap();
+    let odom_log: Vec<u64> = log
+        .messages()
+        .unwrap()
+        .filter(|m| m.topic() == "/odom_combined")
+        .map(|m| m.log_time_ns())
+        .collect();
+    let addr = format!("127.0.0.1:{}", free_port());
+    let replay = Command::new(bin("viwo"))
+        .args(["replay", file.to_str().unwrap(), "--view", &addr])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = dir.path().join("client.json");
+    // the replay waits for its first client; the client reads until the replay ends
+    std::thread::sleep(Duration::from_millis(500));
+    let st = Command::new(&py)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("view/client.py"))
+        .args([&format!("ws://{addr}"), out.to_str().unwrap()])
+        .args(["--seconds", "30", "--channels", "10", "--no-late"])
+        .status()
+        .unwrap();
+    let r = replay.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        st.success() && r.status.success(),
+        "client {st:?}, replay: {stderr}"
+    );
+    println!("{}", stderr.trim());
+    let c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    // every message of the log, under the live view's names where they differ
+    for (topic, t) in &info.topics {
+        let served = match topic.as_str() {
+            "/odom_combined" => "/odom",
+            "/viwo/visual_pose" => "/slam/pose",
+            "/imu" => "/imu/data",
+            t => t,
+        };
+        assert_eq!(
+            c["topics"][served]["count"].as_u64(),
+            Some(t.count),
+            "{topic} as {served}: the log has {}, the client got {}",
+            t.count,
+            c["topics"][served]
+        );
+    }
+    let odom: Vec<u64> = c["odom"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| o[1].as_u64().unwrap())
+        .collect();
+    assert_eq!(
+        odom, odom_log,
+        "/odom log times against the log's /odom_combined"
+    );
+    let images = c["images"].as_array().unwrap();
+    assert!(!images.is_empty(), "no JPEG from the log");
+    assert!(
+        images
+            .iter()
+            .all(|i| i["size"] == serde_json::json!([640, 480]))
+    );
+    assert!(
+        !c["maps"].as_array().unwrap().is_empty(),
+        "no /map from the log"
+    );
+    println!(
+        "replay --view: {} messages on {} channels, every one of the log's",
+        info.messages(),
+        info.topics.len()
+    );
+}

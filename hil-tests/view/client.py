@@ -35,10 +35,16 @@ def stamp_ns(header):
 
 
 async def handshake(ws, want_channels):
+    """serverInfo, then advertisements until at least WANT_CHANNELS and 0.5 s without more."""
     info, channels = None, {}
     deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and (info is None or len(channels) < want_channels):
-        msg = await asyncio.wait_for(ws.recv(), deadline - time.monotonic())
+    while time.monotonic() < deadline:
+        try:
+            msg = await asyncio.wait_for(ws.recv(), 0.5)
+        except asyncio.TimeoutError:
+            if info is not None and len(channels) >= want_channels:
+                break
+            continue
         if isinstance(msg, str):
             m = json.loads(msg)
             if m["op"] == "serverInfo":
@@ -100,8 +106,8 @@ async def watch(url, seconds, want_channels, stall_at=None, stall_s=0.0, late_jo
         while time.monotonic() < end:
             try:
                 msg = await asyncio.wait_for(ws.recv(), max(0.01, end - time.monotonic()))
-            except asyncio.TimeoutError:
-                break
+            except (asyncio.TimeoutError, websockets.ConnectionClosed):
+                break  # the time is up, or the server is done (a replay's end)
             if isinstance(msg, str) or msg[0] != MESSAGE_DATA:
                 continue
             sid, log_time = struct.unpack_from("<IQ", msg, 1)

@@ -200,6 +200,30 @@ impl LogFile {
         }
     }
 
+    /// The channels in the summaries of the file and its camera twin, each as
+    /// (topic, message encoding, schema name, schema encoding, schema data). A file cut
+    /// short has no summary: its channels are known only from its messages.
+    pub fn summary_channels(&self) -> Vec<(String, String, String, String, Vec<u8>)> {
+        let mut out: Vec<(String, String, String, String, Vec<u8>)> = Vec::new();
+        for (_, d) in self.parts() {
+            let Ok(Some(s)) = mcap::Summary::read(d) else {
+                continue;
+            };
+            for c in s.channels.values() {
+                if out.iter().any(|o| o.0 == c.topic) {
+                    continue;
+                }
+                let (name, enc, data) = match &c.schema {
+                    Some(sc) => (sc.name.clone(), sc.encoding.clone(), sc.data.to_vec()),
+                    None => (String::new(), String::new(), Vec::new()),
+                };
+                out.push((c.topic.clone(), c.message_encoding.clone(), name, enc, data));
+            }
+        }
+        out.sort();
+        out
+    }
+
     /// Whether the file (and its camera twin) has its summary and footer.
     pub fn is_complete(&self) -> bool {
         self.parts()
@@ -355,6 +379,17 @@ impl StreamedMessage<'_> {
     /// The serialized (CDR) message.
     pub fn data(&self) -> &[u8] {
         &self.0.data
+    }
+    /// The channel's message encoding (`cdr`, `json`).
+    pub fn message_encoding(&self) -> &str {
+        &self.0.channel.message_encoding
+    }
+    /// The channel's schema: (name, encoding, data); empty without one.
+    pub fn schema(&self) -> (&str, &str, &[u8]) {
+        match &self.0.channel.schema {
+            Some(s) => (s.name.as_str(), s.encoding.as_str(), &s.data),
+            None => ("", "", &[]),
+        }
     }
     /// As a [`LoggedMessage`].
     pub fn as_logged(&self) -> LoggedMessage<'_> {

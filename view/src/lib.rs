@@ -240,6 +240,24 @@ pub fn daemon_channels() -> Vec<ChannelDef> {
     ]
 }
 
+fn build_channel(
+    ctx: &Arc<Context>,
+    c: &ChannelDef,
+) -> Result<Arc<RawChannel>, foxglove::FoxgloveError> {
+    let schema = (!c.schema_name.is_empty()).then(|| {
+        foxglove::Schema::new(
+            c.schema_name.clone(),
+            c.schema_encoding.clone(),
+            c.schema.clone(),
+        )
+    });
+    ChannelBuilder::new(c.topic.clone())
+        .context(ctx)
+        .message_encoding(c.message_encoding.clone())
+        .schema(schema)
+        .build_raw()
+}
+
 /// New subscriptions, recorded by the server's listener for the thread that logs.
 #[derive(Debug, Default)]
 struct Subscriptions {
@@ -299,18 +317,7 @@ impl ViewServer {
         let ctx = Context::new();
         let mut made = BTreeMap::new();
         for c in channels {
-            let schema = foxglove::Schema::new(
-                c.schema_name.clone(),
-                c.schema_encoding.clone(),
-                c.schema.clone(),
-            );
-            let ch = ChannelBuilder::new(c.topic.clone())
-                .context(&ctx)
-                .message_encoding(c.message_encoding.clone())
-                .schema(schema)
-                .build_raw()
-                .map_err(server_err)?;
-            made.insert(c.topic.clone(), ch);
+            made.insert(c.topic.clone(), build_channel(&ctx, c).map_err(server_err)?);
         }
         let subscriptions = Arc::new(Subscriptions::default());
         let handle = WebSocketServer::new()
@@ -331,6 +338,25 @@ impl ViewServer {
             sent: 0,
             sent_bytes: 0,
         })
+    }
+
+    /// Advertises one more channel to every client (a channel of that topic already
+    /// served stays as it is).
+    ///
+    /// # Errors
+    ///
+    /// The crate refuses the channel (a schema its encoding needs is missing).
+    pub fn add_channel(&mut self, c: &ChannelDef) -> Result<(), foxglove::FoxgloveError> {
+        if !self.channels.contains_key(&c.topic) {
+            let ch = build_channel(&self._ctx, c)?;
+            self.channels.insert(c.topic.clone(), ch);
+        }
+        Ok(())
+    }
+
+    /// Whether `topic` is served.
+    pub fn has_channel(&self, topic: &str) -> bool {
+        self.channels.contains_key(topic)
     }
 
     /// The port served on.
@@ -679,7 +705,10 @@ mod tests {
         for t in topics {
             // a message path: the topic, then `.field`
             let topic = t.split('.').next().unwrap_or(t);
-            assert!(served.iter().any(|s| s == topic), "{t} is not a channel of the view");
+            assert!(
+                served.iter().any(|s| s == topic),
+                "{t} is not a channel of the view"
+            );
         }
     }
 
