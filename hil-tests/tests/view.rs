@@ -166,11 +166,19 @@ fn a_foxglove_client_sees_the_bus_live() {
     let watched = c["watched_s"].as_f64().unwrap();
     let topics = &c["topics"];
     let count = |t: &str| topics[t]["count"].as_u64().unwrap_or(0);
+    // rates by the messages' own stamps (the bus clock), not by how fast the client ran
+    let rate_of = |t: &str| {
+        let (a, b) = (
+            topics[t]["first_log_ns"].as_u64().unwrap_or(0),
+            topics[t]["last_log_ns"].as_u64().unwrap_or(0),
+        );
+        (count(t).saturating_sub(1)) as f64 / ((b.saturating_sub(a)) as f64 * 1e-9).max(1e-9)
+    };
     println!("received in {watched:.2} s: {topics}");
 
     // --- /odom: at 50 Hz, every message a bus odometry, value for value -----------------
     let odom = c["odom"].as_array().unwrap();
-    let rate = odom.len() as f64 / watched;
+    let rate = rate_of("/odom");
     assert!(
         (45.0..=55.0).contains(&rate),
         "/odom at {rate:.1} Hz, configured 50"
@@ -205,10 +213,10 @@ fn a_foxglove_client_sees_the_bus_live() {
     );
 
     // --- the other streams at their rates -----------------------------------------------
-    let imu_rate = count("/imu/data") as f64 / watched;
+    let imu_rate = rate_of("/imu/data");
     assert!(imu_rate > 180.0, "/imu/data at {imu_rate:.1} Hz");
     assert!(
-        count("/slam/pose") as f64 / watched > 10.0,
+        rate_of("/slam/pose") > 10.0,
         "/slam/pose: {}",
         count("/slam/pose")
     );
@@ -219,7 +227,7 @@ fn a_foxglove_client_sees_the_bus_live() {
     );
     assert!(c["fusion_health"]["imu_accepted"].as_u64().unwrap() > 0);
     let images = c["images"].as_array().unwrap();
-    let jpeg_rate = images.len() as f64 / watched;
+    let jpeg_rate = rate_of("/camera/color/image_raw/compressed");
     assert!(
         (4.0..=6.0).contains(&jpeg_rate),
         "JPEG at {jpeg_rate:.1} Hz, configured 5"
@@ -233,7 +241,7 @@ fn a_foxglove_client_sees_the_bus_live() {
     }
     let depth = c["depth"].as_array().unwrap();
     assert!(
-        !depth.is_empty() && depth.len() as f64 / watched <= 1.5,
+        !depth.is_empty() && rate_of("/camera/depth") <= 1.5,
         "{} depth images",
         depth.len()
     );
