@@ -626,3 +626,88 @@ fn a_field_log_is_served_to_a_foxglove_client() {
         info.topics.len()
     );
 }
+
+#[test]
+fn a_browser_draws_the_camera_image_and_the_map() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let page = root.join("target/view-browser/index.html");
+    let have_chromium = ["chromium", "chromium-browser", "google-chrome"]
+        .iter()
+        .any(|c| {
+            Command::new("sh")
+                .args(["-c", &format!("command -v {c}")])
+                .stdout(Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success())
+        });
+    let (Some(py), true, true) = (
+        python(),
+        have_chromium,
+        root.join("target/view-browser/bundle.js").exists(),
+    ) else {
+        assert!(
+            std::env::var_os("VIWO_REQUIRE_CROSSCHECK").is_none(),
+            "VIWO_REQUIRE_CROSSCHECK=1 but the browser test cannot run: needs chromium and \
+             target/view-browser (scripts/setup.sh)"
+        );
+        println!("skipped: no chromium or target/view-browser (scripts/setup.sh)");
+        return;
+    };
+    let ns = namespace("view-browser");
+    let addr = format!("127.0.0.1:{}", free_port());
+    let mut daemon = Daemon::spawn(&["--sim", "--view", &addr], &ns);
+    assert!(
+        daemon
+            .wait_for_line("viwod running", Duration::from_secs(30))
+            .is_some(),
+        "viwod did not start:\n{}",
+        daemon.lines().join("\n")
+    );
+    // a grid exists after the first keyframes
+    std::thread::sleep(Duration::from_secs(3));
+    let artefacts = root.join("target/artifacts");
+    std::fs::create_dir_all(&artefacts).unwrap();
+    let png = artefacts.join("view-browser.png");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("browser.json");
+    let url = format!(
+        "file://{}?ws=ws://{addr}",
+        page.canonicalize().unwrap().display()
+    );
+    let st = Command::new(&py)
+        .arg(root.join("hil-tests/view/browser.py"))
+        .args([&url, png.to_str().unwrap(), out.to_str().unwrap()])
+        .args(["--timeout", "20"])
+        .status()
+        .unwrap();
+    daemon.signal(libc::SIGINT);
+    let _ = daemon.wait_exit(Duration::from_secs(20));
+    assert!(st.success(), "the browser driver failed: {st:?}");
+    let b: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    println!("browser: {b}; screenshot {}", png.display());
+    let s = &b["status"];
+    assert_eq!(
+        b["title"], "drawn",
+        "the page did not draw both canvases: {b}"
+    );
+    assert!(s["error"].is_null(), "{b}");
+    assert_eq!(
+        (s["image"]["width"].as_u64(), s["image"]["height"].as_u64()),
+        (Some(640), Some(480))
+    );
+    // non-uniform pixels on both canvases (the page samples its own canvases)
+    assert!(
+        s["image"]["colours"].as_u64().unwrap() > 50,
+        "a uniform camera image: {b}"
+    );
+    assert!(
+        s["map"]["colours"].as_u64().unwrap() >= 3,
+        "free, occupied and unknown: {b}"
+    );
+    assert!(s["map"]["occupied"].as_u64().unwrap() > 0, "{b}");
+    assert!(
+        std::fs::metadata(&png).unwrap().len() > 10_000,
+        "a blank screenshot"
+    );
+}
