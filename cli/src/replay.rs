@@ -98,7 +98,9 @@ fn serve(path: &Path, addr: &str, rate: f64, looping: bool, stop: &AtomicBool) -
     );
     // Advertised at once where the summary lists them; the rest as they come.
     let mut refused = std::collections::HashSet::new();
-    for (topic, message_encoding, schema_name, schema_encoding, schema) in log.summary_channels() {
+    let summary = log.summary_channels();
+    let listed = summary.len();
+    for (topic, message_encoding, schema_name, schema_encoding, schema) in summary {
         let def = viwo_view::ChannelDef {
             topic: view_topic(&topic).to_string(),
             message_encoding,
@@ -114,10 +116,7 @@ fn serve(path: &Path, addr: &str, rate: f64, looping: bool, stop: &AtomicBool) -
     let clock = MonotonicClock::new();
     // Nobody watching, nothing to show: the log starts when the first client is there
     // (and has had a second to subscribe its panels).
-    eprintln!(
-        "{} channels; waiting for a client (Ctrl-C to stop)",
-        log.summary_channels().len()
-    );
+    eprintln!("{listed} channels; waiting for a client (Ctrl-C to stop)");
     while server.clients() == 0 {
         if stop.load(Ordering::Relaxed) {
             return Ok(());

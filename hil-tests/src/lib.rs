@@ -187,6 +187,27 @@ pub fn parse_hz_summary(stdout: &str) -> Option<(f64, u64, u64)> {
     Some((rate, msgs, lost))
 }
 
+/// `viwo echo TOPIC` in `namespace` in the background, its JSON lines into `out`.
+pub fn echo_to_file(namespace: &str, topic: &str, out: &std::path::Path) -> Child {
+    Command::new(bin("viwo"))
+        .args(["--namespace", namespace, "echo", topic])
+        .stdin(Stdio::null())
+        .stdout(std::fs::File::create(out).expect("create the echo file"))
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn viwo echo")
+}
+
+/// The JSON values of a file of JSON lines (lines that do not parse are skipped: the
+/// last one of an echo killed mid-write).
+pub fn json_lines(p: &std::path::Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(p)
+        .expect("read the JSON lines")
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

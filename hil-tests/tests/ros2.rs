@@ -19,7 +19,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
-use viwo_hil_tests::{bin, namespace};
+use viwo_hil_tests::{bin, echo_to_file as echo, json_lines, namespace};
 
 fn require() -> bool {
     std::env::var_os("VIWO_REQUIRE_CROSSCHECK").is_some()
@@ -65,25 +65,6 @@ fn netns_works() -> bool {
         ])
         .output()
         .is_ok_and(|o| o.status.success() && String::from_utf8_lossy(&o.stdout).trim() == "1")
-}
-
-/// `viwo echo TOPIC` in the background, outside the namespace.
-fn echo(ns: &str, topic: &str, out: &Path) -> std::process::Child {
-    Command::new(bin("viwo"))
-        .args(["--namespace", ns, "echo", topic])
-        .stdin(Stdio::null())
-        .stdout(std::fs::File::create(out).unwrap())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap()
-}
-
-fn json_lines(p: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(p)
-        .unwrap()
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect()
 }
 
 #[test]

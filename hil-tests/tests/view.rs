@@ -19,7 +19,7 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use viwo_core::time::{Clock, MonotonicClock};
-use viwo_hil_tests::{Daemon, bin, namespace};
+use viwo_hil_tests::{Daemon, bin, echo_to_file as echo, json_lines, namespace};
 
 fn python() -> Option<PathBuf> {
     let py = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/pyenv/bin/python");
@@ -32,22 +32,18 @@ fn python() -> Option<PathBuf> {
     ok.then_some(py)
 }
 
-fn echo(ns: &str, topic: &str, out: &Path) -> std::process::Child {
-    Command::new(bin("viwo"))
-        .args(["--namespace", ns, "echo", topic])
-        .stdin(Stdio::null())
-        .stdout(std::fs::File::create(out).unwrap())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap()
-}
-
-fn json_lines(p: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(p)
-        .unwrap()
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect()
+/// The venv's Python, or `None` after saying the test is skipped (a failure instead
+/// under `VIWO_REQUIRE_CROSSCHECK=1`, the test command).
+fn python_or_skip() -> Option<PathBuf> {
+    let py = python();
+    if py.is_none() {
+        assert!(
+            std::env::var_os("VIWO_REQUIRE_CROSSCHECK").is_none(),
+            "VIWO_REQUIRE_CROSSCHECK=1 but target/pyenv lacks websockets / mcap-ros2-support"
+        );
+        println!("skipped: no target/pyenv with websockets (scripts/setup.sh)");
+    }
+    py
 }
 
 fn free_port() -> u16 {
@@ -60,12 +56,7 @@ fn free_port() -> u16 {
 
 #[test]
 fn a_foxglove_client_sees_the_bus_live() {
-    let Some(py) = python() else {
-        assert!(
-            std::env::var_os("VIWO_REQUIRE_CROSSCHECK").is_none(),
-            "VIWO_REQUIRE_CROSSCHECK=1 but target/pyenv lacks websockets / mcap-ros2-support"
-        );
-        println!("skipped: no target/pyenv with websockets (scripts/setup.sh)");
+    let Some(py) = python_or_skip() else {
         return;
     };
     let ns = namespace("view");
@@ -361,12 +352,7 @@ fn max_gap_ms(stamps: &[u64], a: u64, b: u64) -> f64 {
 
 #[test]
 fn a_client_that_stops_reading_delays_nobody() {
-    let Some(py) = python() else {
-        assert!(
-            std::env::var_os("VIWO_REQUIRE_CROSSCHECK").is_none(),
-            "VIWO_REQUIRE_CROSSCHECK=1 but target/pyenv lacks websockets / mcap-ros2-support"
-        );
-        println!("skipped: no target/pyenv with websockets (scripts/setup.sh)");
+    let Some(py) = python_or_skip() else {
         return;
     };
     let ns = namespace("view-load");
@@ -520,12 +506,7 @@ fn a_client_that_stops_reading_delays_nobody() {
 
 #[test]
 fn a_field_log_is_served_to_a_foxglove_client() {
-    let Some(py) = python() else {
-        assert!(
-            std::env::var_os("VIWO_REQUIRE_CROSSCHECK").is_none(),
-            "VIWO_REQUIRE_CROSSCHECK=1 but target/pyenv lacks websockets / mcap-ros2-support"
-        );
-        println!("skipped: no target/pyenv with websockets (scripts/setup.sh)");
+    let Some(py) = python_or_skip() else {
         return;
     };
     let ns = namespace("view-replay");
