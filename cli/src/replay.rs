@@ -165,10 +165,20 @@ fn serve(path: &Path, addr: &str, rate: f64, looping: bool, stop: &AtomicBool) -
             server.clients()
         );
         if !looping {
+            // Stopping the server drops what its client queues still hold: the last
+            // messages logged are on their way. A second lets them arrive.
+            let t_end = clock.now_ns() + LINGER_NS;
+            while clock.now_ns() < t_end && server.clients() > 0 && !stop.load(Ordering::Relaxed) {
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
             return Ok(());
         }
     }
 }
+
+/// How long `viwo replay --view` keeps serving after the log's last message, so that the
+/// clients' queues drain before the server closes them.
+const LINGER_NS: u64 = 1_000_000_000;
 
 /// `viwo replay FILE`: publishes what the log's sensors published — IMU and wheel
 /// samples, camera frames and camera_info — back onto the bus at the recorded pace
