@@ -841,6 +841,94 @@ impl Serialize for MapGrid {
     }
 }
 
+/// Most points a [`MapCloud`] carries (1 MB of points). A larger cloud is sent at a
+/// coarser voxel ([`MapCloud::voxel_m`]).
+pub const MAX_CLOUD_POINTS: usize = 65_536;
+
+/// Floats per [`MapCloud`] point: x, y, z and the colour.
+pub const CLOUD_POINT_FLOATS: usize = 4;
+
+/// The SLAM's dense point cloud in the map frame: the keyframes' depth points at their
+/// optimized poses, one point per voxel (the centroid and mean colour of its points).
+/// Built with each [`MapGrid`] (only when the map changed) and written in place; the
+/// topic keeps the newest for late subscribers. Each point is 4 `f32`: x, y, z in m and
+/// the colour as PCL/RViz pack it (`0x00RRGGBB` in the bits of an `f32`), which is the
+/// layout of a `sensor_msgs/PointCloud2` with fields x y z rgb as it is.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("viwo::MapCloud")]
+pub struct MapCloud {
+    /// Publisher's counter.
+    pub seq: u64,
+    /// Host time of the newest keyframe in it, ns.
+    pub t_host_ns: u64,
+    /// Voxel size, m.
+    pub voxel_m: f64,
+    /// Points in use, ≤ [`MAX_CLOUD_POINTS`].
+    pub points: u32,
+    /// Keyframes the cloud was built from.
+    pub keyframes: u32,
+    /// Points, [`CLOUD_POINT_FLOATS`] floats each; `points` of them in use.
+    pub data: [f32; CLOUD_POINT_FLOATS * MAX_CLOUD_POINTS],
+}
+
+impl MapCloud {
+    /// The floats in use.
+    pub fn used(&self) -> &[f32] {
+        let n = (self.points as usize).min(MAX_CLOUD_POINTS);
+        &self.data[..n * CLOUD_POINT_FLOATS]
+    }
+
+    /// Point `i`: position, m, and colour.
+    pub fn point(&self, i: usize) -> ([f32; 3], [u8; 3]) {
+        let q = &self.used()[i * CLOUD_POINT_FLOATS..(i + 1) * CLOUD_POINT_FLOATS];
+        let c = q[3].to_bits();
+        (
+            [q[0], q[1], q[2]],
+            [(c >> 16) as u8, (c >> 8) as u8, c as u8],
+        )
+    }
+
+    /// Packs a colour as the cloud carries it.
+    pub fn pack_rgb(rgb: [u8; 3]) -> f32 {
+        f32::from_bits(u32::from(rgb[0]) << 16 | u32::from(rgb[1]) << 8 | u32::from(rgb[2]))
+    }
+
+    /// The lowest and highest corner of the points in use (zeros when there are none).
+    pub fn bounds(&self) -> ([f32; 3], [f32; 3]) {
+        let n = (self.points as usize).min(MAX_CLOUD_POINTS);
+        if n == 0 {
+            return ([0.0; 3], [0.0; 3]);
+        }
+        let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+        for i in 0..n {
+            let (p, _) = self.point(i);
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        (lo, hi)
+    }
+}
+
+impl Serialize for MapCloud {
+    /// The header and the bounds: `viwo echo cloud` should not print a megabyte.
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeStruct;
+        let (lo, hi) = self.bounds();
+        let mut st = s.serialize_struct("MapCloud", 7)?;
+        st.serialize_field("seq", &self.seq)?;
+        st.serialize_field("t_host_ns", &self.t_host_ns)?;
+        st.serialize_field("voxel_m", &self.voxel_m)?;
+        st.serialize_field("points", &self.points)?;
+        st.serialize_field("keyframes", &self.keyframes)?;
+        st.serialize_field("min_m", &lo)?;
+        st.serialize_field("max_m", &hi)?;
+        st.end()
+    }
+}
+
 /// How [`CameraInfo::distortion`] maps the image (ROS `distortion_model` names).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -8,8 +8,8 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 
 use crate::{
-    Bus, BusError, CameraInfo, MAX_LISTENERS, MAX_NODES, MAX_NOTIFIERS, MAX_PUBLISHERS, MapGrid,
-    Message, RgbdFrame,
+    Bus, BusError, CameraInfo, MAX_LISTENERS, MAX_NODES, MAX_NOTIFIERS, MAX_PUBLISHERS, MapCloud,
+    MapGrid, Message, RgbdFrame,
 };
 
 type PubSubFactory<T> =
@@ -157,6 +157,8 @@ unsafe impl Zeroable for RgbdFrame {}
 unsafe impl Zeroable for CameraInfo {}
 // SAFETY: as above.
 unsafe impl Zeroable for MapGrid {}
+// SAFETY: as above.
+unsafe impl Zeroable for MapCloud {}
 
 /// A heap allocation of a zeroed `T`, for the 2 MB frame types that must never be built
 /// on the stack.

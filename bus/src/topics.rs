@@ -130,6 +130,7 @@ topics! {
     FUSION_HEALTH: FusionHealth = "fusion_health" "viwo::FusionHealth", buffer 16, history 1, subscribers MAX_SUBSCRIBERS, "filter counts, calibration and bias estimates with σ, slip (1 Hz)";
     SLAM_STATUS: SlamStatus = "slam_status" "viwo::SlamStatus", buffer 16, history 1, subscribers MAX_SUBSCRIBERS, "SLAM counts (frames, keyframes, loops) and frame-path time (1 Hz)";
     MAP: MapGrid = "map" "viwo::MapGrid", buffer 1, history 1, subscribers 4, seq, "SLAM occupancy grid in the map frame (≤ 1 Hz when the map changed; latched)";
+    CLOUD: MapCloud = "cloud" "viwo::MapCloud", buffer 1, history 1, subscribers 4, seq, "SLAM point cloud in the map frame, voxel-downsampled (with each map; latched)";
 }
 
 /// Looks a topic up by its short name.

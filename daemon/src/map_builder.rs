@@ -8,6 +8,10 @@
 //! skip a period, never wait, and neither side ever blocks on the other (so stopping
 //! cannot hang on a full channel).
 //!
+//! With each grid the worker builds the dense cloud for the bus's `cloud` topic (every
+//! keyframe's points at its pose, one per `[slam.grid] publish_cloud_voxel_m` voxel,
+//! coarsened to fit [`MAX_CLOUD_POINTS`]), from the same clouds and poses.
+//!
 //! A grid is rebuilt whole (the poses move with every optimization), so its cost grows
 //! with the map: the next job waits at least [`IDLE_PER_BUILD`] times as long as the
 //! last build took, which holds the worker to a fifth of a core however large the map
@@ -18,10 +22,12 @@ use std::collections::{HashMap, HashSet};
 use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError};
 
 use nalgebra::Isometry3;
-use viwo_bus::{BusError, MAX_MAP_CELLS, MapGrid, Publisher};
+use viwo_bus::{
+    BusError, CLOUD_POINT_FLOATS, MAX_CLOUD_POINTS, MAX_MAP_CELLS, MapCloud, MapGrid, Publisher,
+};
 use viwo_core::time::{Clock, MonotonicClock};
 use viwo_slam::db::CloudPoint;
-use viwo_slam::map::{Cell, GridConfig, OccupancyGrid};
+use viwo_slam::map::{Cell, GridConfig, MapPoint3, OccupancyGrid};
 use viwo_slam::{GridSources, Slam, SlamError};
 
 /// After a build that took T, the next job is handed over no sooner than this many T
@@ -31,6 +37,8 @@ pub const IDLE_PER_BUILD: u64 = 4;
 /// A grid the worker built, with what it was built from.
 struct Built {
     grid: Result<OccupancyGrid, String>,
+    /// The dense cloud and its voxel, m (none when not asked for).
+    cloud: Option<(Vec<MapPoint3>, f64)>,
     keyframes: usize,
     newest_t_ns: i64,
     /// How long the build took, ns.
@@ -51,9 +59,13 @@ pub struct MapBuilder {
     min_gap_ns: u64,
     worker: Option<std::thread::JoinHandle<()>>,
     publisher: Publisher<MapGrid>,
+    cloud_publisher: Option<Publisher<MapCloud>>,
     seq: u64,
+    cloud_seq: u64,
     /// Grids published.
     pub published: u64,
+    /// Clouds published.
+    pub clouds_published: u64,
     /// Grids the worker could not build (each named in the log once per message).
     pub failed: u64,
     last_error: Option<String>,
@@ -71,12 +83,18 @@ impl std::fmt::Debug for MapBuilder {
 }
 
 impl MapBuilder {
-    /// A builder publishing on `publisher` every `cfg.publish_period_s` (none when 0).
+    /// A builder publishing grids on `publisher` every `cfg.publish_period_s` (none when
+    /// 0), and a cloud with each on `cloud_publisher` (when `cfg.publish_cloud_voxel_m`
+    /// is not 0).
     ///
     /// # Errors
     ///
     /// The worker thread cannot be started.
-    pub fn new(cfg: &GridConfig, publisher: Publisher<MapGrid>) -> std::io::Result<Option<Self>> {
+    pub fn new(
+        cfg: &GridConfig,
+        publisher: Publisher<MapGrid>,
+        cloud_publisher: Publisher<MapCloud>,
+    ) -> std::io::Result<Option<Self>> {
         if cfg.publish_period_s <= 0.0 {
             return Ok(None);
         }
@@ -97,8 +115,11 @@ impl MapBuilder {
             min_gap_ns: 0,
             worker: Some(worker),
             publisher,
+            cloud_publisher: (cfg.publish_cloud_voxel_m > 0.0).then_some(cloud_publisher),
             seq: 0,
+            cloud_seq: 0,
             published: 0,
+            clouds_published: 0,
             failed: 0,
             last_error: None,
         }))
@@ -154,6 +175,20 @@ impl MapBuilder {
     }
 
     fn publish(&mut self, b: Built) -> Result<(), MapBuildError> {
+        let t_ns = b.newest_t_ns.max(0) as u64;
+        if let (Some(p), Some((pts, voxel))) = (&self.cloud_publisher, &b.cloud)
+            && !pts.is_empty()
+        {
+            self.cloud_seq += 1;
+            let seq = self.cloud_seq;
+            p.publish_in_place(|m| {
+                fill_cloud(m, pts, *voxel);
+                m.seq = seq;
+                m.t_host_ns = t_ns;
+                m.keyframes = b.keyframes as u32;
+            })?;
+            self.clouds_published += 1;
+        }
         let grid = match b.grid {
             Ok(g) => g,
             Err(e) => {
@@ -173,7 +208,7 @@ impl MapBuilder {
         self.publisher.publish_in_place(|m| {
             fill(m, &grid);
             m.seq = seq;
-            m.t_host_ns = b.newest_t_ns.max(0) as u64;
+            m.t_host_ns = t_ns;
             m.keyframes = b.keyframes as u32;
         })?;
         self.published += 1;
@@ -215,9 +250,12 @@ fn worker(cfg: &GridConfig, rx: &Receiver<GridSources>, tx: &SyncSender<Built>) 
             .poses
             .iter()
             .filter_map(|(id, pose)| clouds.get(id).map(|c| (*pose, c.as_slice())));
-        let grid = viwo_slam::map::occupancy_grid(cfg, nodes);
+        let grid = viwo_slam::map::occupancy_grid(cfg, nodes.clone());
+        let cloud = (cfg.publish_cloud_voxel_m > 0.0)
+            .then(|| dense_cloud(cfg.publish_cloud_voxel_m, cfg.max_range_m, nodes));
         let built = Built {
             grid,
+            cloud,
             keyframes: src.poses.len(),
             newest_t_ns: src.newest_t_ns,
             build_ns: clock.now_ns().saturating_sub(t0),
@@ -226,6 +264,43 @@ fn worker(cfg: &GridConfig, rx: &Receiver<GridSources>, tx: &SyncSender<Built>) 
             return;
         }
     }
+}
+
+/// Every keyframe's points at its pose, one per voxel of `voxel_m`, or of twice that
+/// (again and again) until they fit [`MAX_CLOUD_POINTS`]; with the voxel used.
+pub fn dense_cloud<'a>(
+    voxel_m: f64,
+    max_range_m: f64,
+    nodes: impl IntoIterator<Item = (Isometry3<f64>, &'a [CloudPoint])>,
+) -> (Vec<MapPoint3>, f64) {
+    let mut v = voxel_m;
+    let mut pts = viwo_slam::map::point_cloud(v, max_range_m, nodes);
+    while pts.len() > MAX_CLOUD_POINTS {
+        // The centroids of the finer voxels, binned again: a tenth of the first pass's
+        // cost (positions keep their map frame; the range was applied above).
+        v *= 2.0;
+        let as_cloud: Vec<CloudPoint> = pts
+            .iter()
+            .map(|p| CloudPoint { p: p.p, rgb: p.rgb })
+            .collect();
+        pts = viwo_slam::map::point_cloud(
+            v,
+            f64::INFINITY,
+            [(Isometry3::identity(), as_cloud.as_slice())],
+        );
+    }
+    (pts, v)
+}
+
+/// Writes `pts` (at most [`MAX_CLOUD_POINTS`] of them) into `m`.
+pub fn fill_cloud(m: &mut MapCloud, pts: &[MapPoint3], voxel_m: f64) {
+    let n = pts.len().min(MAX_CLOUD_POINTS);
+    for (q, p) in m.data.chunks_exact_mut(CLOUD_POINT_FLOATS).zip(&pts[..n]) {
+        q[..3].copy_from_slice(&p.p);
+        q[3] = MapCloud::pack_rgb(p.rgb);
+    }
+    m.points = n as u32;
+    m.voxel_m = voxel_m;
 }
 
 /// The keyframe ids of `poses` (a keyframe merged away or forgotten is no longer there).
@@ -306,5 +381,59 @@ mod tests {
         assert_eq!(m.used()[449 * 750 + 749], MapGrid::OCCUPIED);
         assert_eq!(m.used()[0], MapGrid::FREE);
         assert_eq!(m.counts(), (1, 1));
+    }
+
+    #[test]
+    fn the_cloud_is_at_the_poses_one_point_per_voxel() {
+        // Two keyframes see the same 10 cm cube of points from 1 m apart.
+        let cube: Vec<CloudPoint> = (0..1000)
+            .map(|i| CloudPoint {
+                p: [
+                    (i % 10) as f32 * 0.01,
+                    (i / 10 % 10) as f32 * 0.01,
+                    1.0 + (i / 100) as f32 * 0.01,
+                ],
+                rgb: [200, 100, 50],
+            })
+            .collect();
+        let a = Isometry3::identity();
+        let b = Isometry3::translation(1.0, 0.0, 0.0);
+        let (pts, v) = dense_cloud(0.05, 4.0, [(a, cube.as_slice()), (b, cube.as_slice())]);
+        assert!((v - 0.05).abs() < 1e-12);
+        // 2 × 2 × 2 voxels each (the cube spans 0.00..0.09 and the voxels split at 0.05),
+        // plus z 1.00..1.09 splitting at 1.05: 8 per cube.
+        assert_eq!(pts.len(), 16, "{pts:?}");
+        assert!(pts.iter().all(|p| p.rgb == [200, 100, 50]));
+        let right = pts.iter().filter(|p| p.p[0] > 0.5).count();
+        assert_eq!(right, 8, "half of the points at the second keyframe's pose");
+        let mut m: Box<MapCloud> = viwo_bus::boxed_zeroed();
+        fill_cloud(&mut m, &pts, v);
+        assert_eq!(m.points, 16);
+        let (p, rgb) = m.point(15);
+        assert_eq!((p, rgb), (pts[15].p, [200, 100, 50]));
+        let (lo, hi) = m.bounds();
+        assert!(lo[0] >= 0.0 && hi[0] <= 1.09 && lo[2] >= 1.0 && hi[2] <= 1.09);
+    }
+
+    #[test]
+    fn a_cloud_too_large_is_sent_at_a_coarser_voxel() {
+        // 400 × 400 points 1 cm apart on a 4 m square wall at z = 2 m.
+        let wall: Vec<CloudPoint> = (0..160_000)
+            .map(|i| CloudPoint {
+                p: [
+                    -2.0 + (i % 400) as f32 * 0.01,
+                    -2.0 + (i / 400) as f32 * 0.01,
+                    2.0,
+                ],
+                rgb: [1, 2, 3],
+            })
+            .collect();
+        let (pts, v) = dense_cloud(0.01, 10.0, [(Isometry3::identity(), wall.as_slice())]);
+        assert!(pts.len() <= MAX_CLOUD_POINTS, "{}", pts.len());
+        assert!(
+            (v - 0.02).abs() < 1e-12,
+            "one doubling: 160 000 → 40 000 points, got {v}"
+        );
+        assert!(pts.len() > 30_000, "{}", pts.len());
     }
 }

@@ -141,8 +141,9 @@ impl SlamThread {
         if let Some(p) = cfg.validate().into_iter().next() {
             return Err(SlamError::Config(p).into());
         }
-        let map = crate::map_builder::MapBuilder::new(&cfg.grid, bus.publisher()?)
-            .map_err(SlamThreadError::MapWorker)?;
+        let map =
+            crate::map_builder::MapBuilder::new(&cfg.grid, bus.publisher()?, bus.publisher()?)
+                .map_err(SlamThreadError::MapWorker)?;
         Ok(SlamThread {
             cfg,
             t_base_cam,

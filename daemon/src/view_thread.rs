@@ -1,4 +1,4 @@
-//! The `view` thread: the bus's odometry, SLAM pose, frame tree, IMU, camera, map and
+//! The `view` thread: the bus's odometry, SLAM pose, frame tree, IMU, camera, map, cloud and
 //! health out to the live view's WebSocket server (`viwo_view::LiveView`, Foxglove's
 //! protocol). It reads the bus like any other subscriber, so no sensor thread waits for
 //! it, and the server's per-client queues drop the oldest messages of a client that
@@ -7,8 +7,8 @@
 use std::time::Duration;
 
 use viwo_bus::{
-    Bus, BusError, DeviceHealth, DynamicTransform, FusionHealth, ImuSample, MapGrid, Odometry,
-    RgbdFrame, StaticTransform, Subscriber, VisualPoseMsg,
+    Bus, BusError, DeviceHealth, DynamicTransform, FusionHealth, ImuSample, MapCloud, MapGrid,
+    Odometry, RgbdFrame, StaticTransform, Subscriber, VisualPoseMsg,
 };
 use viwo_core::component::{Component, Progress};
 use viwo_view::{LiveView, ViewError, ViewSettings};
@@ -38,6 +38,7 @@ pub struct ViewThread {
     imu: Subscriber<ImuSample>,
     camera: Subscriber<RgbdFrame>,
     map: Subscriber<MapGrid>,
+    cloud: Subscriber<MapCloud>,
     health: Subscriber<DeviceHealth>,
     fusion_health: Subscriber<FusionHealth>,
 }
@@ -75,6 +76,7 @@ impl ViewThread {
             imu: bus.subscriber()?,
             camera: bus.subscriber()?,
             map: bus.subscriber()?,
+            cloud: bus.subscriber()?,
             health: bus.subscriber()?,
             fusion_health: bus.subscriber()?,
         })
@@ -112,7 +114,7 @@ impl ViewThread {
             worked = true;
             v.imu(&s);
         }
-        // The newest frame and grid only: older ones are not worth a client's bandwidth.
+        // The newest frame, grid and cloud only: older ones are not worth a client's bandwidth.
         let mut frame = None;
         while let Some(f) = self.camera.recv_sample()? {
             frame = Some(f);
@@ -128,6 +130,14 @@ impl ViewThread {
         if let Some(m) = grid {
             worked = true;
             v.map(&m);
+        }
+        let mut cloud = None;
+        while let Some(m) = self.cloud.recv_sample()? {
+            cloud = Some(m);
+        }
+        if let Some(m) = cloud {
+            worked = true;
+            v.cloud(&m);
         }
         for _ in 0..MAX_PER_PASS {
             let Some(h) = self.health.recv()? else { break };

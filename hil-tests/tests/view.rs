@@ -62,14 +62,16 @@ fn a_foxglove_client_sees_the_bus_live() {
     let ns = namespace("view");
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let (odom_bus, map_bus, statics_bus) = (
+    let (odom_bus, map_bus, cloud_bus, statics_bus) = (
         d.join("odom.jsonl"),
         d.join("map.jsonl"),
+        d.join("cloud.jsonl"),
         d.join("tf_static.jsonl"),
     );
     let mut echoes = [
         echo(&ns, "odom_combined", &odom_bus),
         echo(&ns, "map", &map_bus),
+        echo(&ns, "cloud", &cloud_bus),
         echo(&ns, "tf_static", &statics_bus),
     ];
     let cfg = d.join("viwod.toml");
@@ -140,6 +142,7 @@ fn a_foxglove_client_sees_the_bus_live() {
         ("/imu/data", "sensor_msgs/msg/Imu", "cdr"),
         ("/map", "nav_msgs/msg/OccupancyGrid", "cdr"),
         ("/odom", "nav_msgs/msg/Odometry", "cdr"),
+        ("/slam/cloud", "sensor_msgs/msg/PointCloud2", "cdr"),
         (
             "/slam/pose",
             "geometry_msgs/msg/PoseWithCovarianceStamped",
@@ -287,6 +290,67 @@ fn a_foxglove_client_sees_the_bus_live() {
     let late_maps = late["maps"].as_array().unwrap();
     assert!(!late_maps.is_empty(), "no /map for a late subscriber");
     late_maps.iter().for_each(check_grid);
+
+    // --- /slam/cloud: the bus's clouds, point for point in count and extent -------------
+    let bus_clouds: HashMap<u64, serde_json::Value> = json_lines(&cloud_bus)
+        .into_iter()
+        .map(|v| (v["t_host_ns"].as_u64().unwrap(), v))
+        .collect();
+    let check_cloud = |g: &serde_json::Value| {
+        let t = g["stamp_ns"].as_u64().unwrap();
+        let b = bus_clouds
+            .get(&t)
+            .unwrap_or_else(|| panic!("a /slam/cloud at {t} that the bus never had"));
+        let n = b["points"].as_u64().unwrap();
+        assert!(n > 100, "a cloud of {n} points: {b}");
+        assert_eq!(g["points"].as_u64(), Some(n), "view {g} vs bus {b}");
+        assert_eq!(
+            (g["width"].as_u64(), g["height"].as_u64()),
+            (Some(n), Some(1))
+        );
+        assert_eq!(g["point_step"], 16);
+        assert_eq!(g["row_step"].as_u64(), Some(16 * n));
+        assert_eq!(
+            g["fields"],
+            serde_json::json!([
+                ["x", 0, 7, 1],
+                ["y", 4, 7, 1],
+                ["z", 8, 7, 1],
+                ["rgb", 12, 7, 1]
+            ])
+        );
+        assert_eq!(g["frame_id"], "map");
+        assert_eq!(g["finite"], true);
+        for k in ["min_m", "max_m"] {
+            for i in 0..3 {
+                let (v, w) = (g[k][i].as_f64().unwrap(), b[k][i].as_f64().unwrap());
+                assert!((v - w).abs() < 1e-6, "{k}[{i}]: view {v} vs bus {w}");
+            }
+        }
+        // a room: metres across, and colours from the images, not one value
+        assert!(g["max_m"][0].as_f64().unwrap() - g["min_m"][0].as_f64().unwrap() > 1.0);
+        assert!(g["distinct_rgb"].as_u64().unwrap() > 16, "{g}");
+    };
+    let clouds = c["clouds"].as_array().unwrap();
+    assert!(!clouds.is_empty(), "no /slam/cloud in 8 s at a 2 s period");
+    clouds.iter().for_each(check_cloud);
+    let late_clouds = late["clouds"].as_array().unwrap();
+    assert!(
+        !late_clouds.is_empty(),
+        "no /slam/cloud for a late subscriber"
+    );
+    late_clouds.iter().for_each(check_cloud);
+    println!(
+        "/slam/cloud: {} clouds, the last of {} points, voxel {} m",
+        clouds.len(),
+        clouds
+            .last()
+            .map_or(0, |g| g["points"].as_u64().unwrap_or(0)),
+        bus_clouds
+            .values()
+            .max_by_key(|b| b["t_host_ns"].as_u64())
+            .map_or(0.0, |b| b["voxel_m"].as_f64().unwrap_or(0.0))
+    );
     let mut bus_statics: Vec<String> = json_lines(&statics_bus)
         .iter()
         .map(|b| {
@@ -392,7 +456,7 @@ fn a_client_that_stops_reading_delays_nobody() {
             "--stall-at",
             "20",
             "--stall-s",
-            "10",
+            "11",
             "--no-late",
         ])
         .spawn()

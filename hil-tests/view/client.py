@@ -4,8 +4,9 @@
 Connects with the subprotocol `foxglove.sdk.v1`, reads `serverInfo` and `advertise`,
 subscribes to every channel for SECONDS and decodes each message: CDR with the ROS 2
 decoder of `mcap-ros2-support` built from the advertised schema, JSON as JSON, JPEG with
-Pillow. Then, as a late joiner on a second connection, subscribes to `/map` and
-`/tf_static` only and records what it gets within 3 s. Writes a JSON summary to OUT.
+Pillow, PointCloud2 data with numpy. Then, as a late joiner on a second connection,
+subscribes to `/map`, `/slam/cloud` and `/tf_static` only and records what it gets
+within 3 s. Writes a JSON summary to OUT.
 
     client.py URL OUT [--seconds S] [--channels N] [--stall-at S --stall-s S] [--no-late]
 
@@ -22,6 +23,7 @@ import socket
 import struct
 import time
 
+import numpy as np
 import websockets
 from mcap_ros2._dynamic import generate_dynamic
 from PIL import Image
@@ -75,18 +77,38 @@ def grid_summary(m):
     }
 
 
+def cloud_summary(m):
+    fields = [[f.name, f.offset, f.datatype, f.count] for f in m.fields]
+    pts = np.frombuffer(bytes(m.data), dtype="<f4").reshape(-1, m.point_step // 4)
+    xyz = pts[:, :3]
+    rgb = pts[:, 3].view("<u4") if len(pts) else np.zeros(0, dtype="<u4")
+    return {
+        "stamp_ns": stamp_ns(m.header), "frame_id": m.header.frame_id,
+        "width": m.width, "height": m.height, "point_step": m.point_step,
+        "row_step": m.row_step, "is_dense": bool(m.is_dense), "fields": fields,
+        "points": len(pts),
+        "min_m": xyz.min(axis=0).tolist() if len(pts) else [0.0] * 3,
+        "max_m": xyz.max(axis=0).tolist() if len(pts) else [0.0] * 3,
+        "finite": bool(np.isfinite(xyz).all()),
+        "distinct_rgb": int(len(np.unique(rgb))),
+    }
+
+
 def tf_pairs(m):
     return sorted({(t.header.frame_id, t.child_frame_id) for t in m.transforms})
 
 
 async def watch(url, seconds, want_channels, stall_at=None, stall_s=0.0, late_join=True):
-    out = {"topics": {}, "odom": [], "maps": [], "tf": [], "tf_static": [], "images": [],
+    out = {"topics": {}, "odom": [], "maps": [], "clouds": [], "tf": [], "tf_static": [], "images": [],
            "depth": [], "slam_pose": [], "diagnostics": [], "fusion_health": None}
-    # A link of modest capacity: the kernel's receive buffer is not allowed to grow to
-    # megabytes on loopback, so a client that stops reading backs up into the server.
+    # A stalling client gets a link of modest capacity: the kernel's receive buffer is not
+    # allowed to grow to megabytes on loopback, so a client that stops reading backs up
+    # into the server. (The others keep the kernel's buffers: a client that is only slow
+    # for a moment on a loaded machine should not lose messages.)
     host, port = url.split("//", 1)[1].rsplit(":", 1)
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 64 * 1024)
+    if stall_at is not None:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 64 * 1024)
     sock.connect((host, int(port)))
     async with websockets.connect(url, sock=sock, subprotocols=[SUBPROTOCOL],
                                   max_size=None) as ws:
@@ -129,6 +151,8 @@ async def watch(url, seconds, want_channels, stall_at=None, stall_s=0.0, late_jo
                                     m.child_frame_id, p.x, p.y, p.z, q.x, q.y, q.z, q.w])
             elif topic == "/map":
                 out["maps"].append(grid_summary(m))
+            elif topic == "/slam/cloud":
+                out["clouds"].append(cloud_summary(m))
             elif topic == "/tf":
                 out["tf"] = sorted(set(map(tuple, out["tf"])) | set(tf_pairs(m)))
             elif topic == "/tf_static":
@@ -153,16 +177,17 @@ async def watch(url, seconds, want_channels, stall_at=None, stall_s=0.0, late_jo
     if not late_join:
         return out
     # A late joiner: the latched channels are sent again to a new subscriber.
-    late = {"maps": [], "tf_static": []}
+    late = {"maps": [], "clouds": [], "tf_static": []}
     async with websockets.connect(url, subprotocols=[SUBPROTOCOL], max_size=None) as ws:
         _, channels = await handshake(ws, want_channels)
         by_topic = {c["topic"]: c for c in channels.values()}
-        subs = {1: by_topic["/map"], 2: by_topic["/tf_static"]}
+        subs = {1: by_topic["/map"], 2: by_topic["/tf_static"], 3: by_topic["/slam/cloud"]}
         decoders = {sid: decoder_of(c) for sid, c in subs.items()}
         t0 = time.monotonic()
         await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
             {"id": sid, "channelId": c["id"]} for sid, c in subs.items()]}))
-        while time.monotonic() - t0 < 3 and not (late["maps"] and late["tf_static"]):
+        while time.monotonic() - t0 < 3 and not (late["maps"] and late["tf_static"]
+                                                 and late["clouds"]):
             try:
                 msg = await asyncio.wait_for(ws.recv(), 0.5)
             except asyncio.TimeoutError:
@@ -173,6 +198,8 @@ async def watch(url, seconds, want_channels, stall_at=None, stall_s=0.0, late_jo
             m = decoders[sid](msg[13:])
             if sid == 1:
                 late["maps"].append(grid_summary(m))
+            elif sid == 3:
+                late["clouds"].append(cloud_summary(m))
             else:
                 late["tf_static"] = tf_pairs(m)
         late["after_s"] = time.monotonic() - t0
@@ -185,7 +212,7 @@ def main():
     ap.add_argument("url")
     ap.add_argument("out")
     ap.add_argument("--seconds", type=float, default=8.0)
-    ap.add_argument("--channels", type=int, default=10)
+    ap.add_argument("--channels", type=int, default=11)
     ap.add_argument("--stall-at", type=float)
     ap.add_argument("--stall-s", type=float, default=10.0)
     ap.add_argument("--no-late", action="store_true")

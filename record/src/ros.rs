@@ -4,7 +4,7 @@
 //! kept field for field on `/viwo/*` (custom `viwo_msgs`) so a replay is bit-exact.
 
 use viwo_bus::{
-    CameraInfo, DeviceHealth, DynamicTransform, ImuSample, MapGrid, RgbdFrame, SimTruth,
+    CameraInfo, DeviceHealth, DynamicTransform, ImuSample, MapCloud, MapGrid, RgbdFrame, SimTruth,
     StaticTransform, TransformMsg, WheelSample,
 };
 
@@ -187,6 +187,24 @@ pub fn occupancy_grid_schema() -> Schema {
                 POSE,
                 POINT,
                 QUATERNION,
+            ],
+        ),
+    }
+}
+
+/// `sensor_msgs/msg/PointCloud2`.
+pub fn point_cloud2_schema() -> Schema {
+    Schema {
+        name: "sensor_msgs/msg/PointCloud2",
+        text: schema(
+            "std_msgs/Header header\nuint32 height\nuint32 width\nsensor_msgs/PointField[] fields\nbool is_bigendian\nuint32 point_step\nuint32 row_step\nuint8[] data\nbool is_dense\n",
+            &[
+                HEADER,
+                TIME,
+                (
+                    "sensor_msgs/PointField",
+                    "uint8 INT8=1\nuint8 UINT8=2\nuint8 INT16=3\nuint8 UINT16=4\nuint8 INT32=5\nuint8 UINT32=6\nuint8 FLOAT32=7\nuint8 FLOAT64=8\nstring name\nuint32 offset\nuint8 datatype\nuint32 count\n",
+                ),
             ],
         ),
     }
@@ -466,6 +484,30 @@ pub fn encode_map_in(m: &MapGrid, t_ns: u64, frames: &dyn FrameIds, w: &mut CdrW
     w.f64s(&[0.0, 0.0, 0.0, 1.0]);
     let cells: Vec<u8> = m.used().iter().map(|&v| v as u8).collect();
     w.bytes_seq(&cells);
+}
+
+/// `sensor_msgs/PointCloud2` of the SLAM's dense cloud in the `map` frame, stamped
+/// `t_ns`: one row of points, fields x y z rgb (`FLOAT32`, the colour packed as PCL and
+/// RViz read it), little-endian, dense, which is how the bus carries it.
+pub fn encode_cloud(m: &MapCloud, t_ns: u64, w: &mut CdrWriter) {
+    encode_cloud_in(m, t_ns, &AsIs, w);
+}
+
+/// [`encode_cloud`] with the frame ids of `frames`.
+pub fn encode_cloud_in(m: &MapCloud, t_ns: u64, frames: &dyn FrameIds, w: &mut CdrWriter) {
+    /// `sensor_msgs/PointField::FLOAT32`.
+    const FLOAT32: u8 = 7;
+    let step = (viwo_bus::CLOUD_POINT_FLOATS * 4) as u32;
+    w.header(t_ns, &frames.id(viwo_core::tf::frames::MAP));
+    w.u32(1).u32(m.points);
+    w.seq_len(4);
+    for (i, name) in ["x", "y", "z", "rgb"].iter().enumerate() {
+        w.string(name).u32(4 * i as u32).u8(FLOAT32).u32(1);
+    }
+    w.u8(0).u32(step).u32(step * m.points);
+    let data: Vec<u8> = m.used().iter().flat_map(|v| v.to_le_bytes()).collect();
+    w.bytes_seq(&data);
+    w.u8(1);
 }
 
 /// The transform inside a static or dynamic wrapper.

@@ -278,6 +278,13 @@ impl SlamConfig {
                 "must be 0 (no map topic) or 1..=3600 s (the map is sent at ≤ 1 Hz)",
             );
         }
+        let v = g.publish_cloud_voxel_m;
+        if !(v == 0.0 || (0.005..=1.0).contains(&v)) {
+            bad(
+                "grid.publish_cloud_voxel_m",
+                "must be 0 (no cloud topic) or 0.005..=1 m",
+            );
+        }
         out
     }
 }

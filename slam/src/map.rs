@@ -32,6 +32,10 @@ pub struct GridConfig {
     /// viwod: rebuild the grid for the bus's `map` topic (and ROS 2's `/map`) at most this
     /// often, and only when the map changed, s (default 1.0; ≥ 1; 0 = never).
     pub publish_period_s: f64,
+    /// viwod: the voxel of the bus's `cloud` topic (the live view's `/slam/cloud`), built
+    /// with each grid; a cloud of more than 65 536 points goes at a coarser voxel (×2
+    /// until it fits), m (default 0.05; 0 = no cloud).
+    pub publish_cloud_voxel_m: f64,
 }
 
 impl Default for GridConfig {
@@ -44,6 +48,7 @@ impl Default for GridConfig {
             min_hits: 2,
             hit_ratio: 0.3,
             publish_period_s: 1.0,
+            publish_cloud_voxel_m: 0.05,
         }
     }
 }

@@ -16,6 +16,7 @@
 //! | `/camera/color/image_raw/compressed` | `sensor_msgs/CompressedImage` (JPEG) | `image_rate_hz`, `jpeg_quality` |
 //! | `/camera/depth` | `sensor_msgs/Image` (`16UC1`, mm) | `depth_rate_hz` |
 //! | `/map` | `nav_msgs/OccupancyGrid` | each new grid, again to each new subscriber |
+//! | `/slam/cloud` | `sensor_msgs/PointCloud2` (x y z rgb) | each new cloud (voxel-downsampled, ≤ 65 536 points), again to each new subscriber |
 //! | `/diagnostics` | `diagnostic_msgs/DiagnosticArray` | each health report |
 //! | `/viwo/fusion_health` | JSON (`viwo::FusionHealth`) | 1 Hz |
 //!
@@ -35,7 +36,7 @@ use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, SinkId, WebSocketServer};
 use serde::Deserialize;
 use viwo_bus::{
-    DeviceHealth, FusionHealth, ImuSample, MapGrid, Odometry, RgbdFrame, TransformMsg,
+    DeviceHealth, FusionHealth, ImuSample, MapCloud, MapGrid, Odometry, RgbdFrame, TransformMsg,
     VisualPoseMsg,
 };
 use viwo_core::config::ConfigProblem;
@@ -63,6 +64,8 @@ pub mod topics {
     pub const DEPTH: &str = "/camera/depth";
     /// `nav_msgs/OccupancyGrid`.
     pub const MAP: &str = "/map";
+    /// `sensor_msgs/PointCloud2`: the SLAM's dense cloud in the map.
+    pub const CLOUD: &str = "/slam/cloud";
     /// `diagnostic_msgs/DiagnosticArray`.
     pub const DIAGNOSTICS: &str = "/diagnostics";
     /// JSON `viwo::FusionHealth`.
@@ -235,6 +238,7 @@ pub fn daemon_channels() -> Vec<ChannelDef> {
         ChannelDef::cdr(topics::COLOR_JPEG, compressed_image_schema()),
         ChannelDef::cdr(topics::DEPTH, ros::image_schema()),
         ChannelDef::cdr(topics::MAP, ros::occupancy_grid_schema()),
+        ChannelDef::cdr(topics::CLOUD, ros::point_cloud2_schema()),
         ChannelDef::cdr(topics::DIAGNOSTICS, ros::diagnostics_schema()),
         ChannelDef::json::<FusionHealth>(topics::FUSION_HEALTH),
     ]
@@ -430,6 +434,8 @@ pub struct LiveView {
     statics: BTreeMap<(String, String), TransformMsg>,
     /// The newest grid, encoded, for new `/map` subscribers.
     map: Option<(u64, Vec<u8>)>,
+    /// The newest cloud, encoded, for new `/slam/cloud` subscribers.
+    cloud: Option<(u64, Vec<u8>)>,
     /// Messages that could not be encoded (a frame of the wrong size).
     pub encode_errors: u64,
 }
@@ -468,6 +474,7 @@ impl LiveView {
             depth_gate: RateGate::new(settings.depth_rate_hz),
             statics: BTreeMap::new(),
             map: None,
+            cloud: None,
             encode_errors: 0,
         })
     }
@@ -598,6 +605,17 @@ impl LiveView {
         }
     }
 
+    /// A new dense cloud: kept for late subscribers, sent if watched.
+    pub fn cloud(&mut self, m: &MapCloud) {
+        let t_ns = m.t_host_ns;
+        self.cdr.reset();
+        ros::encode_cloud(m, t_ns, &mut self.cdr);
+        self.cloud = Some((t_ns, self.cdr.bytes().to_vec()));
+        if self.server.wants(topics::CLOUD) {
+            self.send_cdr(topics::CLOUD, t_ns);
+        }
+    }
+
     /// A device health report.
     pub fn health(&mut self, h: &DeviceHealth) {
         if !self.server.wants(topics::DIAGNOSTICS) {
@@ -620,7 +638,7 @@ impl LiveView {
         }
     }
 
-    /// The latched channels (`/tf_static`, `/map`) to each client that subscribed
+    /// The latched channels (`/tf_static`, `/map`, `/slam/cloud`) to each client that subscribed
     /// since the last call.
     pub fn serve_new_subscribers(&mut self) {
         for (sink, topic) in self.server.take_new_subscriptions() {
@@ -630,6 +648,11 @@ impl LiveView {
                 topics::MAP => {
                     if let Some((t, bytes)) = &self.map {
                         self.server.log(topics::MAP, *t, bytes, Some(sink));
+                    }
+                }
+                topics::CLOUD => {
+                    if let Some((t, bytes)) = &self.cloud {
+                        self.server.log(topics::CLOUD, *t, bytes, Some(sink));
                     }
                 }
                 _ => {}
