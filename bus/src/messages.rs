@@ -420,6 +420,65 @@ wire_enum! {
     fn name;
 }
 
+/// Most clients a [`ViewHealth`] lists.
+pub const MAX_VIEW_CLIENTS: usize = 8;
+
+/// One live-view client's queue: what the server queued for it and what it dropped
+/// because the client did not keep up (its oldest messages first).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
+#[repr(C)]
+#[type_name("viwo::ViewClient")]
+pub struct ViewClient {
+    /// The client's address.
+    pub addr: FixedName,
+    /// Messages queued for it since it connected.
+    pub queued: u64,
+    /// Messages dropped for it since it connected.
+    pub dropped: u64,
+}
+
+/// The live view's health (`viwod --view`), once a second while it runs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("viwo::ViewHealth")]
+pub struct ViewHealth {
+    /// Host time, ns.
+    pub t_host_ns: u64,
+    /// Messages the view handed to the server since it started.
+    pub sent: u64,
+    /// Messages dropped for clients since the view started, those gone included.
+    pub dropped_total: u64,
+    /// Clients connected.
+    pub clients: u32,
+    /// Entries of `client` in use (≤ [`MAX_VIEW_CLIENTS`]).
+    pub listed: u32,
+    /// The address served.
+    pub listen: FixedName,
+    /// The connected clients (the first [`MAX_VIEW_CLIENTS`]).
+    pub client: [ViewClient; MAX_VIEW_CLIENTS],
+}
+
+impl ViewHealth {
+    /// The clients listed.
+    pub fn listed(&self) -> &[ViewClient] {
+        &self.client[..(self.listed as usize).min(MAX_VIEW_CLIENTS)]
+    }
+}
+
+impl Serialize for ViewHealth {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeStruct;
+        let mut st = s.serialize_struct("ViewHealth", 6)?;
+        st.serialize_field("t_host_ns", &self.t_host_ns)?;
+        st.serialize_field("listen", &self.listen)?;
+        st.serialize_field("sent", &self.sent)?;
+        st.serialize_field("dropped_total", &self.dropped_total)?;
+        st.serialize_field("clients", &self.clients)?;
+        st.serialize_field("client", self.listed())?;
+        st.end()
+    }
+}
+
 /// The daemon's summary, published by the supervisor once a second.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]

@@ -131,6 +131,7 @@ topics! {
     SLAM_STATUS: SlamStatus = "slam_status" "viwo::SlamStatus", buffer 16, history 1, subscribers MAX_SUBSCRIBERS, "SLAM counts (frames, keyframes, loops) and frame-path time (1 Hz)";
     MAP: MapGrid = "map" "viwo::MapGrid", buffer 1, history 1, subscribers 4, seq, "SLAM occupancy grid in the map frame (≤ 1 Hz when the map changed; latched)";
     CLOUD: MapCloud = "cloud" "viwo::MapCloud", buffer 1, history 1, subscribers 4, seq, "SLAM point cloud in the map frame, voxel-downsampled (with each map; latched)";
+    VIEW_HEALTH: ViewHealth = "view" "viwo::ViewHealth", buffer 16, history 1, subscribers MAX_SUBSCRIBERS, "live view: clients, and what the server queued and dropped for each (1 Hz while --view runs)";
 }
 
 /// Looks a topic up by its short name.

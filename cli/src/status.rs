@@ -25,6 +25,8 @@ pub fn run(ns: &str, args: &StatusArgs) -> Result<()> {
     let sub = bus.subscriber::<DeviceHealth>()?;
     let threads = bus.subscriber::<viwo_bus::ThreadHealth>()?;
     let system = bus.subscriber::<viwo_bus::SystemHealth>()?;
+    let view = bus.subscriber::<viwo_bus::ViewHealth>()?;
+    let mut view_latest = None;
     let mut latest = std::collections::BTreeMap::new();
     let mut thread_latest = std::collections::BTreeMap::new();
     let mut sys = None;
@@ -38,6 +40,9 @@ pub fn run(ns: &str, args: &StatusArgs) -> Result<()> {
         }
         while let Some(s) = system.recv()? {
             sys = Some(s);
+        }
+        while let Some(v) = view.recv()? {
+            view_latest = Some(v);
         }
         sub.wait(Duration::from_millis(100))?;
     }
@@ -62,6 +67,9 @@ pub fn run(ns: &str, args: &StatusArgs) -> Result<()> {
                 ""
             }
         )?;
+    }
+    if let Some(v) = &view_latest {
+        write_view(&mut out, v)?;
     }
     if latest.is_empty() {
         writeln!(
@@ -136,6 +144,30 @@ pub fn run(ns: &str, args: &StatusArgs) -> Result<()> {
                 now.saturating_sub(t.t_host_ns) as f64 / 1e9
             )?;
         }
+    }
+    Ok(())
+}
+
+/// The live view's line, and one per client with its drops.
+fn write_view(out: &mut impl Write, v: &viwo_bus::ViewHealth) -> std::io::Result<()> {
+    writeln!(
+        out,
+        "view: ws://{}, {} client(s), {} messages sent, {} dropped for slow clients",
+        v.listen.as_str(),
+        v.clients,
+        v.sent,
+        v.dropped_total
+    )?;
+    for c in v.listed() {
+        // (a dropped message was queued first, unless no room was found for it at all)
+        let share = 100.0 * c.dropped as f64 / c.queued.max(1) as f64;
+        writeln!(
+            out,
+            "  client {}: {} queued, {} dropped ({share:.1} % of them)",
+            c.addr.as_str(),
+            c.queued,
+            c.dropped
+        )?;
     }
     Ok(())
 }

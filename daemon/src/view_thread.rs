@@ -8,9 +8,10 @@ use std::time::Duration;
 
 use viwo_bus::{
     Bus, BusError, DeviceHealth, DynamicTransform, FusionHealth, ImuSample, MapCloud, MapGrid,
-    Odometry, RgbdFrame, StaticTransform, Subscriber, VisualPoseMsg,
+    Odometry, Publisher, RgbdFrame, StaticTransform, Subscriber, ViewHealth, VisualPoseMsg,
 };
 use viwo_core::component::{Component, Progress};
+use viwo_core::time::{Clock, MonotonicClock};
 use viwo_view::{LiveView, ViewError, ViewSettings};
 
 /// At most this many samples of one input per pass, so that the loop comes back to the
@@ -41,7 +42,13 @@ pub struct ViewThread {
     cloud: Subscriber<MapCloud>,
     health: Subscriber<DeviceHealth>,
     fusion_health: Subscriber<FusionHealth>,
+    view_health: Publisher<ViewHealth>,
+    clock: MonotonicClock,
+    next_report_ns: u64,
 }
+
+/// The view's health goes on the bus this often.
+const REPORT_PERIOD_NS: u64 = 1_000_000_000;
 
 impl std::fmt::Debug for ViewThread {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -79,6 +86,9 @@ impl ViewThread {
             cloud: bus.subscriber()?,
             health: bus.subscriber()?,
             fusion_health: bus.subscriber()?,
+            view_health: bus.publisher()?,
+            clock: MonotonicClock::new(),
+            next_report_ns: 0,
         })
     }
 
@@ -152,6 +162,22 @@ impl ViewThread {
             v.fusion_health(&h);
         }
         v.serve_new_subscribers();
+        let now = self.clock.now_ns();
+        if now >= self.next_report_ns {
+            self.next_report_ns = now + REPORT_PERIOD_NS;
+            let (h, behind) = v.view_health(now);
+            for b in behind {
+                tracing::warn!(
+                    client = %b.addr,
+                    dropped = b.dropped,
+                    "view: client {} does not keep up: {} messages dropped for it so far \
+                     (its oldest first; no other client or thread waits for it)",
+                    b.addr,
+                    b.dropped
+                );
+            }
+            self.view_health.publish(&h)?;
+        }
         Ok(worked)
     }
 }

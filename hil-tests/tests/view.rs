@@ -423,7 +423,9 @@ fn a_client_that_stops_reading_delays_nobody() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let imu_bus = d.join("imu.jsonl");
+    let view_bus = d.join("view.jsonl");
     let mut echo_imu = echo(&ns, "imu", &imu_bus);
+    let mut echo_view = echo(&ns, "view", &view_bus);
     let addr = format!("127.0.0.1:{}", free_port());
     // a small queue, so that ten seconds of not reading overflow it
     let cfg = d.join("viwod.toml");
@@ -456,7 +458,7 @@ fn a_client_that_stops_reading_delays_nobody() {
             "--stall-at",
             "20",
             "--stall-s",
-            "11",
+            "10",
             "--no-late",
         ])
         .spawn()
@@ -471,10 +473,18 @@ fn a_client_that_stops_reading_delays_nobody() {
     };
     let wall = (clock.now_ns() - t0) as f64 * 1e-9;
     let cpu1 = thread_cpu(pid);
+    // the client has gone; its drops stay in the view's health
+    std::thread::sleep(Duration::from_millis(1500));
+    let status = Command::new(bin("viwo"))
+        .args(["--namespace", &ns, "status", "--wait", "2"])
+        .output()
+        .unwrap();
     daemon.signal(libc::SIGINT);
     let exit = daemon.wait_exit(Duration::from_secs(20));
-    let _ = echo_imu.kill();
-    let _ = echo_imu.wait();
+    for e in [&mut echo_imu, &mut echo_view] {
+        let _ = e.kill();
+        let _ = e.wait();
+    }
     assert!(st.success(), "the client failed: {st:?}");
     assert!(exit.is_some_and(|(s, _)| s.success()), "viwod: {exit:?}");
     let c: serde_json::Value =
@@ -514,6 +524,65 @@ fn a_client_that_stops_reading_delays_nobody() {
     assert!(
         odom.iter().filter(|&&t| t > s1).count() > 1000,
         "the client got little after its stall"
+    );
+
+    // --- the drops are counted in the view's health (the bus's `view`, viwo status) -----
+    let reports = json_lines(&view_bus);
+    let dropped_at = |r: &serde_json::Value| {
+        r["client"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c["dropped"].as_u64().unwrap())
+            .max()
+    };
+    let with_client: Vec<&serde_json::Value> = reports
+        .iter()
+        .filter(|r| r["clients"].as_u64() == Some(1))
+        .collect();
+    assert!(
+        with_client.len() > 50,
+        "{} view reports with the client",
+        with_client.len()
+    );
+    let before: u64 = with_client
+        .iter()
+        .filter(|r| r["t_host_ns"].as_u64().unwrap() < s0)
+        .filter_map(|r| dropped_at(r))
+        .max()
+        .unwrap_or(0);
+    let last = with_client.last().unwrap();
+    let counted = dropped_at(last).unwrap();
+    let queued = last["client"][0]["queued"].as_u64().unwrap();
+    let gone = reports.last().unwrap();
+    println!(
+        "view health: {counted} messages dropped for the client ({before} before its stall), \
+         {queued} queued for it; after it left: {} clients, {} dropped in all",
+        gone["clients"], gone["dropped_total"]
+    );
+    // every /odom the client missed is among the drops (a few of slack for the 50 Hz gate)
+    assert!(
+        counted + 5 >= missing && counted > 50,
+        "the view counted {counted} drops; the client missed {missing} /odom alone"
+    );
+    assert!(counted <= queued, "{counted} dropped of {queued} queued");
+    assert_eq!(gone["clients"], 0, "{gone}");
+    assert!(gone["dropped_total"].as_u64().unwrap() >= counted, "{gone}");
+    let status = String::from_utf8_lossy(&status.stdout);
+    println!("viwo status, after the client left:\n{status}");
+    let view_line = status
+        .lines()
+        .find(|l| l.starts_with("view: "))
+        .unwrap_or_else(|| panic!("no view line in viwo status:\n{status}"));
+    let shown: u64 = view_line
+        .split(" dropped for slow clients")
+        .next()
+        .and_then(|h| h.rsplit(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no drop count in {view_line:?}"));
+    assert!(
+        shown >= counted,
+        "viwo status shows {shown} drops: {view_line}"
     );
 
     // --- nobody else waited: the IMU on the bus lost nothing ----------------------------

@@ -28,6 +28,10 @@
 //! client's queue is full, drops its oldest (the crate's `send_lossy`); logging never
 //! waits for a socket. The daemon's view thread reads the bus like any subscriber, so
 //! the sensor threads never wait for it either.
+//!
+//! **Drops are counted**: [`LiveView::view_health`] reports, per client, what the server
+//! queued and dropped (from the patched crate in `vendor/foxglove`), which the daemon
+//! publishes on the bus's `view` topic and `viwo status` shows.
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
@@ -36,8 +40,8 @@ use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, SinkId, WebSocketServer};
 use serde::Deserialize;
 use viwo_bus::{
-    DeviceHealth, FusionHealth, ImuSample, MapCloud, MapGrid, Odometry, RgbdFrame, TransformMsg,
-    VisualPoseMsg,
+    DeviceHealth, FixedName, FusionHealth, ImuSample, MapCloud, MapGrid, Odometry, RgbdFrame,
+    TransformMsg, ViewClient, ViewHealth, VisualPoseMsg,
 };
 use viwo_core::config::ConfigProblem;
 use viwo_core::tf::frames;
@@ -368,6 +372,13 @@ impl ViewServer {
         self.port
     }
 
+    /// What the server queued and dropped for each connected client.
+    pub fn client_stats(&self) -> Vec<foxglove::websocket::ClientStats> {
+        self.handle
+            .as_ref()
+            .map_or_else(Vec::new, |h| h.client_stats())
+    }
+
     /// Clients connected.
     pub fn clients(&self) -> usize {
         self.handle.as_ref().map_or(0, |h| h.client_count())
@@ -438,6 +449,19 @@ pub struct LiveView {
     cloud: Option<(u64, Vec<u8>)>,
     /// Messages that could not be encoded (a frame of the wrong size).
     pub encode_errors: u64,
+    /// Each connected client's last counts (queued, dropped).
+    clients: BTreeMap<std::net::SocketAddr, (u64, u64)>,
+    /// Drops of the clients that have left.
+    dropped_gone: u64,
+}
+
+/// A client that started losing messages (reported once per client).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FallingBehind {
+    /// The client's address.
+    pub addr: std::net::SocketAddr,
+    /// Its drops so far.
+    pub dropped: u64,
 }
 
 impl std::fmt::Debug for LiveView {
@@ -476,7 +500,52 @@ impl LiveView {
             map: None,
             cloud: None,
             encode_errors: 0,
+            clients: BTreeMap::new(),
+            dropped_gone: 0,
         })
+    }
+
+    /// The view's health at `t_ns`: clients, and what the server queued and dropped for
+    /// each; with the clients that lost their first messages since the last report.
+    pub fn view_health(&mut self, t_ns: u64) -> (ViewHealth, Vec<FallingBehind>) {
+        let stats = self.server.client_stats();
+        let now: BTreeMap<_, _> = stats
+            .iter()
+            .map(|s| (s.addr, (s.queued, s.dropped)))
+            .collect();
+        let mut behind = Vec::new();
+        for (addr, &(_, dropped)) in &now {
+            let before = self.clients.get(addr).map_or(0, |c| c.1);
+            if before == 0 && dropped > 0 {
+                behind.push(FallingBehind {
+                    addr: *addr,
+                    dropped,
+                });
+            }
+        }
+        for (addr, (_, dropped)) in &self.clients {
+            if !now.contains_key(addr) {
+                self.dropped_gone += dropped;
+            }
+        }
+        self.clients = now;
+        let mut h = ViewHealth {
+            t_host_ns: t_ns,
+            sent: self.server.sent,
+            dropped_total: self.dropped_gone + self.clients.values().map(|c| c.1).sum::<u64>(),
+            clients: self.clients.len() as u32,
+            listen: FixedName::new(&self.settings.listen),
+            ..ViewHealth::default()
+        };
+        for (slot, (addr, (queued, dropped))) in h.client.iter_mut().zip(&self.clients) {
+            *slot = ViewClient {
+                addr: FixedName::new(&addr.to_string()),
+                queued: *queued,
+                dropped: *dropped,
+            };
+            h.listed += 1;
+        }
+        (h, behind)
     }
 
     /// The server.
