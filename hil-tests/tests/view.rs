@@ -424,7 +424,9 @@ fn a_client_that_stops_reading_delays_nobody() {
     let d = dir.path();
     let imu_bus = d.join("imu.jsonl");
     let view_bus = d.join("view.jsonl");
+    let wheel_bus = d.join("wheel.jsonl");
     let mut echo_imu = echo(&ns, "imu", &imu_bus);
+    let mut echo_wheel = echo(&ns, "wheel", &wheel_bus);
     let mut echo_view = echo(&ns, "view", &view_bus);
     let addr = format!("127.0.0.1:{}", free_port());
     // a small queue, so that ten seconds of not reading overflow it
@@ -481,7 +483,7 @@ fn a_client_that_stops_reading_delays_nobody() {
         .unwrap();
     daemon.signal(libc::SIGINT);
     let exit = daemon.wait_exit(Duration::from_secs(20));
-    for e in [&mut echo_imu, &mut echo_view] {
+    for e in [&mut echo_imu, &mut echo_wheel, &mut echo_view] {
         let _ = e.kill();
         let _ = e.wait();
     }
@@ -585,29 +587,41 @@ fn a_client_that_stops_reading_delays_nobody() {
         "viwo status shows {shown} drops: {view_line}"
     );
 
-    // --- nobody else waited: the IMU on the bus lost nothing ----------------------------
-    let imu: Vec<(u64, u64)> = json_lines(&imu_bus)
-        .iter()
-        .map(|v| (v["seq"].as_u64().unwrap(), v["t_host_ns"].as_u64().unwrap()))
-        .collect();
-    let lost: u64 = imu
-        .windows(2)
-        .map(|w| w[1].0.saturating_sub(w[0].0 + 1))
-        .sum();
-    let stamps: Vec<u64> = imu.iter().map(|s| s.1).collect();
-    let before = max_gap_ms(&stamps, s0 - 10_000_000_000, s0);
-    let during = max_gap_ms(&stamps, s0, s1);
-    println!(
-        "bus imu: {} samples, {lost} lost; largest gap {before:.1} ms in the 10 s before the \
-         stall, {during:.1} ms during it",
-        imu.len()
-    );
-    assert_eq!(
-        lost, 0,
-        "IMU samples lost on the bus while a view client stalled"
-    );
-    let rate = (imu.len() - 1) as f64 / ((stamps.last().unwrap() - stamps[0]) as f64 * 1e-9);
-    assert!((195.0..=205.0).contains(&rate), "bus imu at {rate:.1} Hz");
+    // --- nobody else waited: the IMU and wheels on the bus lost nothing, kept their rate -
+    for (topic, file, hz) in [("imu", &imu_bus, 200.0), ("wheel", &wheel_bus, 100.0)] {
+        let samples: Vec<(u64, u64)> = json_lines(file)
+            .iter()
+            .map(|v| (v["seq"].as_u64().unwrap(), v["t_host_ns"].as_u64().unwrap()))
+            .collect();
+        let lost: u64 = samples
+            .windows(2)
+            .map(|w| w[1].0.saturating_sub(w[0].0 + 1))
+            .sum();
+        let stamps: Vec<u64> = samples.iter().map(|s| s.1).collect();
+        let before = max_gap_ms(&stamps, s0 - 10_000_000_000, s0);
+        let during = max_gap_ms(&stamps, s0, s1);
+        let rate_in = |a: u64, b: u64| {
+            let n = stamps.iter().filter(|&&t| t >= a && t < b).count();
+            n as f64 / ((b - a) as f64 * 1e-9)
+        };
+        let (rate_before, rate_during) = (rate_in(s0 - 10_000_000_000, s0), rate_in(s0, s1));
+        println!(
+            "bus {topic}: {} samples, {lost} lost; {rate_before:.1} Hz and a largest gap of \
+             {before:.1} ms in the 10 s before the stall, {rate_during:.1} Hz and {during:.1} ms \
+             during it",
+            samples.len()
+        );
+        assert_eq!(
+            lost, 0,
+            "{topic} samples lost on the bus while a view client stalled"
+        );
+        for r in [rate_before, rate_during] {
+            assert!(
+                (r - hz).abs() <= 0.03 * hz,
+                "bus {topic} at {r:.1} Hz (nominal {hz})"
+            );
+        }
+    }
 
     // --- bounded memory, and what the view costs ----------------------------------------
     println!("viwod RSS {rss0:.1} MB before the client, at most {rss_max:.1} MB during its 60 s");
