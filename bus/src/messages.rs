@@ -885,7 +885,16 @@ impl Serialize for MapGrid {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         use serde::ser::SerializeStruct;
         let (free, occupied) = self.counts();
-        let mut st = s.serialize_struct("MapGrid", 10)?;
+        // where the occupied cells are, in one number (a grid with the same counts but
+        // moved cells has another)
+        let occupied_index_sum: u64 = self
+            .used()
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| **v == Self::OCCUPIED)
+            .map(|(i, _)| i as u64)
+            .sum();
+        let mut st = s.serialize_struct("MapGrid", 11)?;
         st.serialize_field("seq", &self.seq)?;
         st.serialize_field("t_host_ns", &self.t_host_ns)?;
         st.serialize_field("origin_m", &self.origin_m)?;
@@ -896,6 +905,7 @@ impl Serialize for MapGrid {
         st.serialize_field("keyframes", &self.keyframes)?;
         st.serialize_field("free", &free)?;
         st.serialize_field("occupied", &occupied)?;
+        st.serialize_field("occupied_index_sum", &occupied_index_sum)?;
         st.end()
     }
 }

@@ -275,7 +275,7 @@ fn a_foxglove_client_sees_the_bus_live() {
         let b = bus_maps
             .get(&t)
             .unwrap_or_else(|| panic!("a /map at {t} that the bus never had"));
-        for k in ["width", "height", "free", "occupied"] {
+        for k in ["width", "height", "free", "occupied", "occupied_index_sum"] {
             assert_eq!(g[k], b[k], "{k}: view {g} vs bus {b}");
         }
         assert!(b["occupied"].as_u64().unwrap() > 0, "an empty grid: {b}");

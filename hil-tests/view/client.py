@@ -67,7 +67,9 @@ def decoder_of(c):
 
 def grid_summary(m):
     data = list(m.data)
+    cells = np.array(data, dtype=np.int64)
     return {
+        "occupied_index_sum": int(np.nonzero(cells == 100)[0].sum()),
         "stamp_ns": stamp_ns(m.header), "frame_id": m.header.frame_id,
         "width": m.info.width, "height": m.info.height, "resolution": m.info.resolution,
         "origin": [m.info.origin.position.x, m.info.origin.position.y],
