@@ -40,6 +40,16 @@ pub trait Message: ZeroCopySend + Debug + serde::Serialize + Send + 'static {
     fn seq(&self) -> Option<u64> {
         None
     }
+
+    /// The host time (CLOCK_MONOTONIC, ns) the message stands for: when its sample was
+    /// taken, its frame exposed, its pose valid. Receive time minus this is the message's
+    /// delay (`viwo delay`). `None` for topics without one (latched tables).
+    fn stamp_ns(&self) -> Option<u64> {
+        None
+    }
+
+    /// Whether [`Message::stamp_ns`] gives a stamp.
+    const STAMPED: bool = false;
 }
 
 /// Something to do with the message type of one topic ([`with_topic`]).
@@ -70,7 +80,8 @@ pub struct DynamicTransform(pub TransformMsg);
 macro_rules! topics {
     ($(
         $konst:ident: $ty:ty = $name:literal $type_name:literal, buffer $buffer:expr,
-        history $history:expr, subscribers $subs:expr $(, $seq:ident)?, $desc:literal;
+        history $history:expr, subscribers $subs:expr
+        $(, stamp $m:ident => $stamp:expr)? $(, seq = $seq:ident)?, $desc:literal;
     )*) => {
         $(
             #[doc = concat!("`", $name, "`: ", $desc, ".")]
@@ -87,6 +98,13 @@ macro_rules! topics {
                 $(fn seq(&self) -> Option<u64> {
                     Some(self.$seq)
                 })?
+                $(
+                    const STAMPED: bool = true;
+                    fn stamp_ns(&self) -> Option<u64> {
+                        let $m = self;
+                        Some($stamp)
+                    }
+                )?
             }
         )*
 
@@ -110,28 +128,29 @@ macro_rules! topics {
 }
 
 // name, iceoryx2 type name, per-subscriber buffer, history for late subscribers, most
-// subscribers, the sequence-number field (if any), description.
+// subscribers, the host-time stamp (if any), the sequence-number field (if any),
+// description.
 #[rustfmt::skip]
 topics! {
-    IMU: ImuSample = "imu" "viwo::ImuSample", buffer 400, history 0, subscribers MAX_SUBSCRIBERS, seq, "Hi226 samples in SI units (200 Hz)";
-    WHEEL: WheelSample = "wheel" "viwo::WheelSample", buffer 200, history 0, subscribers MAX_SUBSCRIBERS, seq, "STM32 encoder samples, unwrapped ticks (100 Hz)";
-    HEALTH: DeviceHealth = "health" "viwo::DeviceHealth", buffer 64, history 8, subscribers MAX_SUBSCRIBERS, "per-device link state, rates and error counters (1 Hz + changes)";
+    IMU: ImuSample = "imu" "viwo::ImuSample", buffer 400, history 0, subscribers MAX_SUBSCRIBERS, stamp m => m.t_host_ns, seq = seq, "Hi226 samples in SI units (200 Hz)";
+    WHEEL: WheelSample = "wheel" "viwo::WheelSample", buffer 200, history 0, subscribers MAX_SUBSCRIBERS, stamp m => m.t_host_ns, seq = seq, "STM32 encoder samples, unwrapped ticks (100 Hz)";
+    HEALTH: DeviceHealth = "health" "viwo::DeviceHealth", buffer 64, history 8, subscribers MAX_SUBSCRIBERS, stamp m => m.t_host_ns, "per-device link state, rates and error counters (1 Hz + changes)";
     SIM_TRUTH: SimTruth = "sim/truth" "viwo::SimTruth", buffer 600, history 0, subscribers MAX_SUBSCRIBERS, "simulator ground truth per sample: true sample time and robot state";
     TF_STATIC: StaticTransform = "tf_static" "viwo::TransformMsg", buffer 64, history 64, subscribers MAX_SUBSCRIBERS, "static transforms (sensor mounts), latched for late subscribers";
-    TF: DynamicTransform = "tf" "viwo::TransformMsg", buffer 400, history 0, subscribers MAX_SUBSCRIBERS, "time-stamped transforms (map→odom, odom→base_link)";
-    CAMERA: RgbdFrame = "camera" "viwo::RgbdFrame", buffer 2, history 0, subscribers 4, seq, "RGB-D frames, color RGB8 + depth Z16 aligned to color (30 Hz)";
+    TF: DynamicTransform = "tf" "viwo::TransformMsg", buffer 400, history 0, subscribers MAX_SUBSCRIBERS, stamp m => m.0.t_ns, "time-stamped transforms (map→odom, odom→base_link)";
+    CAMERA: RgbdFrame = "camera" "viwo::RgbdFrame", buffer 2, history 0, subscribers 4, stamp m => m.t_host_ns, seq = seq, "RGB-D frames, color RGB8 + depth Z16 aligned to color (30 Hz)";
     CAMERA_INFO: CameraInfo = "camera_info" "viwo::CameraInfo", buffer 4, history 1, subscribers MAX_SUBSCRIBERS, "camera intrinsics and depth scale (latched)";
-    THREADS: ThreadHealth = "threads" "viwo::ThreadHealth", buffer 64, history 16, subscribers MAX_SUBSCRIBERS, "per-thread liveness of viwod (1 Hz from each processing loop)";
-    SYSTEM: SystemHealth = "system" "viwo::SystemHealth", buffer 16, history 1, subscribers MAX_SUBSCRIBERS, "viwod summary: threads alive, devices streaming, status line (1 Hz)";
-    WHEEL_CMD: WheelCommandMsg = "wheel_cmd" "viwo::WheelCommandMsg", buffer 16, history 0, subscribers MAX_SUBSCRIBERS, "wheel speed commands for the STM32 (forwarded once, TTL at the MCU)";
-    WHEEL_CMD_FATE: WheelCommandFate = "wheel_cmd_fate" "viwo::WheelCommandFate", buffer 64, history 0, subscribers MAX_SUBSCRIBERS, "what became of each wheel command: forwarded (as sent, limits applied) or why refused";
-    ODOM: Odometry = "odom_combined" "viwo::Odometry", buffer 400, history 1, subscribers MAX_SUBSCRIBERS, seq, "VIWO filter output: base_link in odom, twist, covariance (IMU rate)";
-    VISUAL_POSE: VisualPoseMsg = "visual_pose" "viwo::VisualPoseMsg", buffer 64, history 0, subscribers MAX_SUBSCRIBERS, "SLAM poses at image time for the filter";
-    FUSION_HEALTH: FusionHealth = "fusion_health" "viwo::FusionHealth", buffer 16, history 1, subscribers MAX_SUBSCRIBERS, "filter counts, calibration and bias estimates with σ, slip (1 Hz)";
-    SLAM_STATUS: SlamStatus = "slam_status" "viwo::SlamStatus", buffer 16, history 1, subscribers MAX_SUBSCRIBERS, "SLAM counts (frames, keyframes, loops) and frame-path time (1 Hz)";
-    MAP: MapGrid = "map" "viwo::MapGrid", buffer 1, history 1, subscribers 4, seq, "SLAM occupancy grid in the map frame (≤ 1 Hz when the map changed; latched)";
-    CLOUD: MapCloud = "cloud" "viwo::MapCloud", buffer 1, history 1, subscribers 4, seq, "SLAM point cloud in the map frame, voxel-downsampled (with each map; latched)";
-    VIEW_HEALTH: ViewHealth = "view" "viwo::ViewHealth", buffer 16, history 1, subscribers MAX_SUBSCRIBERS, "live view: clients, and what the server queued and dropped for each (1 Hz while --view runs)";
+    THREADS: ThreadHealth = "threads" "viwo::ThreadHealth", buffer 64, history 16, subscribers MAX_SUBSCRIBERS, stamp m => m.t_host_ns, "per-thread liveness of viwod (1 Hz from each processing loop)";
+    SYSTEM: SystemHealth = "system" "viwo::SystemHealth", buffer 16, history 1, subscribers MAX_SUBSCRIBERS, stamp m => m.t_host_ns, "viwod summary: threads alive, devices streaming, status line (1 Hz)";
+    WHEEL_CMD: WheelCommandMsg = "wheel_cmd" "viwo::WheelCommandMsg", buffer 16, history 0, subscribers MAX_SUBSCRIBERS, stamp m => m.t_host_ns, "wheel speed commands for the STM32 (forwarded once, TTL at the MCU)";
+    WHEEL_CMD_FATE: WheelCommandFate = "wheel_cmd_fate" "viwo::WheelCommandFate", buffer 64, history 0, subscribers MAX_SUBSCRIBERS, stamp m => m.t_host_ns, "what became of each wheel command: forwarded (as sent, limits applied) or why refused";
+    ODOM: Odometry = "odom_combined" "viwo::Odometry", buffer 400, history 1, subscribers MAX_SUBSCRIBERS, stamp m => m.t_host_ns, seq = seq, "VIWO filter output: base_link in odom, twist, covariance (IMU rate)";
+    VISUAL_POSE: VisualPoseMsg = "visual_pose" "viwo::VisualPoseMsg", buffer 64, history 0, subscribers MAX_SUBSCRIBERS, stamp m => m.t_host_ns, "SLAM poses at image time for the filter";
+    FUSION_HEALTH: FusionHealth = "fusion_health" "viwo::FusionHealth", buffer 16, history 1, subscribers MAX_SUBSCRIBERS, stamp m => m.t_host_ns, "filter counts, calibration and bias estimates with σ, slip (1 Hz)";
+    SLAM_STATUS: SlamStatus = "slam_status" "viwo::SlamStatus", buffer 16, history 1, subscribers MAX_SUBSCRIBERS, stamp m => m.t_host_ns, "SLAM counts (frames, keyframes, loops) and frame-path time (1 Hz)";
+    MAP: MapGrid = "map" "viwo::MapGrid", buffer 1, history 1, subscribers 4, stamp m => m.t_host_ns, seq = seq, "SLAM occupancy grid in the map frame (≤ 1 Hz when the map changed; latched)";
+    CLOUD: MapCloud = "cloud" "viwo::MapCloud", buffer 1, history 1, subscribers 4, stamp m => m.t_host_ns, seq = seq, "SLAM point cloud in the map frame, voxel-downsampled (with each map; latched)";
+    VIEW_HEALTH: ViewHealth = "view" "viwo::ViewHealth", buffer 16, history 1, subscribers MAX_SUBSCRIBERS, stamp m => m.t_host_ns, "live view: clients, and what the server queued and dropped for each (1 Hz while --view runs)";
 }
 
 /// Looks a topic up by its short name.

@@ -5,6 +5,7 @@ mod access;
 mod bus_tools;
 mod check_config;
 mod decode;
+mod delay;
 mod echo;
 mod eval_cmd;
 mod fusion_cmd;
@@ -56,6 +57,8 @@ enum Cmd {
     Echo(echo::EchoArgs),
     /// Measure the rate of a topic.
     Hz(hz::HzArgs),
+    /// How old each message of a topic is on arrival (receive time minus its stamp).
+    Delay(delay::DelayArgs),
     /// Field logs: summary and recovery.
     Log {
         #[command(subcommand)]
@@ -133,6 +136,7 @@ fn uses_bus(cmd: &Cmd) -> bool {
         Cmd::Topics
         | Cmd::Echo(_)
         | Cmd::Hz(_)
+        | Cmd::Delay(_)
         | Cmd::Status(_)
         | Cmd::Command { .. }
         | Cmd::Tf(_)
@@ -158,6 +162,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Cmd::Echo(a) => echo::run(&ns, &a, stop_flag()?)?,
         Cmd::Hz(a) => hz::run(&ns, &a, stop_flag()?)?,
+        Cmd::Delay(a) => delay::run(&ns, &a, stop_flag()?)?,
         Cmd::Status(a) => status::run(&ns, &a)?,
         Cmd::Command { cmd } => robot_cmd::run(&ns, &cmd, stop_flag()?)?,
         Cmd::Tf(a) => tf::run(&ns, &a)?,

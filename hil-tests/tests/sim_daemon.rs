@@ -49,6 +49,14 @@ fn rates_from_another_process_are_200_and_100_hz_with_zero_crc_errors() {
     let d = start(&ns);
     let ns_imu = ns.clone();
     let imu = std::thread::spawn(move || viwo(&["hz", "imu", "--duration", "10"], &ns_imu));
+    // and how old the fused pose is on arrival, in a third process
+    let ns_delay = ns.clone();
+    let delay = std::thread::spawn(move || {
+        viwo(
+            &["delay", "odom_combined", "--duration", "10", "--json"],
+            &ns_delay,
+        )
+    });
     let (st, out, err) = viwo(&["hz", "wheel", "--duration", "10"], &ns);
     assert!(st.success(), "{out}{err}");
     let (wheel_hz, wheel_n, wheel_lost) = parse_hz_summary(&out).expect("wheel summary");
@@ -61,6 +69,22 @@ fn rates_from_another_process_are_200_and_100_hz_with_zero_crc_errors() {
     assert!((wheel_hz - 100.0).abs() <= 1.0, "wheel {wheel_hz} Hz");
     assert_eq!(imu_lost, 0);
     assert_eq!(wheel_lost, 0);
+    let (st, out, err) = delay.join().unwrap();
+    assert!(st.success(), "{out}{err}");
+    println!("viwo delay odom_combined: {}", out.trim());
+    let v: serde_json::Value = serde_json::from_str(out.trim()).expect("one JSON object");
+    assert!(v["messages"].as_u64().unwrap() >= 1900, "{v}");
+    assert_eq!(
+        (v["lost"].as_u64(), v["duplicated"].as_u64()),
+        (Some(0), Some(0)),
+        "{v}"
+    );
+    // a pose is stamped with its IMU sample's time: older than its arrival, never newer
+    let p: Vec<f64> = ["p50_ms", "p90_ms", "p99_ms", "max_ms"]
+        .iter()
+        .map(|k| v[k].as_f64().unwrap())
+        .collect();
+    assert!(p[0] > 0.0 && p.windows(2).all(|w| w[0] <= w[1]), "{v}");
 
     let lines = d.lines();
     let status: Vec<_> = lines
