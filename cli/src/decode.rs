@@ -31,12 +31,14 @@ enum Protocol {
 /// `viwo decode PROTOCOL FILE`: JSON lines on stdout, damaged frames on stderr. Damaged
 /// frames are findings, not failures: the summary says how many, the exit code is 0.
 pub fn run(args: &DecodeArgs) -> Result<()> {
-    let mut out = std::io::stdout().lock();
+    // Block-buffered: Rust's stdout flushes every line, a write(2) per frame.
+    let mut out = std::io::BufWriter::with_capacity(1 << 16, std::io::stdout().lock());
     let mut err = std::io::stderr().lock();
     match args.protocol {
         Protocol::Hi226 => hi226_file(&args.file, &mut out, &mut err)?,
         Protocol::Stm32 => stm32_file(&args.file, &mut out, &mut err)?,
     };
+    out.flush()?;
     Ok(())
 }
 
@@ -45,6 +47,73 @@ const MAX_ERRORS_SHOWN: usize = 20;
 
 fn read(path: &Path) -> Result<Vec<u8>> {
     std::fs::read(path).with_context(|| format!("cannot read capture {}", path.display()))
+}
+
+/// One 0x91 frame as `viwo decode` prints it: the keys in the order [`hi226_json`]'s
+/// map has them (sorted), the floats as the f32 the device sent (shortest form).
+#[derive(serde::Serialize)]
+struct ImuSolLine<'a> {
+    acc_g: &'a [f32; 3],
+    frame: u64,
+    gyr_dps: &'a [f32; 3],
+    mag_ut: &'a [f32; 3],
+    offset: u64,
+    payload_len: u16,
+    pressure_pa: f32,
+    quat_wxyz: &'a [f32; 4],
+    rpy_deg: &'a [f32; 3],
+    status: &'a str,
+    tag: &'static str,
+    temp_c: i8,
+    time_ms: u32,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    unknown_tags: Option<u16>,
+}
+
+/// Writes one frame's JSON line to `out`: a 0x91 frame straight from its fields (no
+/// intermediate map: this is `viwo decode`'s hot path), a legacy frame through
+/// [`hi226_json`].
+fn write_hi226_line(
+    out: &mut dyn Write,
+    f: &hi226::Frame,
+    index: u64,
+    offset: u64,
+) -> std::io::Result<()> {
+    let Some(s) = &f.imusol else {
+        return writeln!(out, "{}", hi226_json(f, index, offset));
+    };
+    let mut status = [0u8; 6];
+    let status = hex16(s.main_status, &mut status);
+    let line = ImuSolLine {
+        acc_g: &s.acc_g,
+        frame: index,
+        gyr_dps: &s.gyr_dps,
+        mag_ut: &s.mag_ut,
+        offset,
+        payload_len: f.payload_len,
+        pressure_pa: s.pressure_pa,
+        quat_wxyz: &s.quat_wxyz,
+        rpy_deg: &s.rpy_deg,
+        status,
+        tag: "0x91",
+        temp_c: s.temperature_c,
+        time_ms: s.time_ms,
+        unknown_tags: (f.unknown_tags > 0).then_some(f.unknown_tags),
+    };
+    serde_json::to_writer(&mut *out, &line)?;
+    out.write_all(b"\n")
+}
+
+/// `0xHHHH` of `v` in `buf`.
+fn hex16(v: u16, buf: &mut [u8; 6]) -> &str {
+    const HEX: &[u8; 16] = b"0123456789ABCDEF";
+    buf[0] = b'0';
+    buf[1] = b'x';
+    for i in 0..4 {
+        buf[2 + i] = HEX[usize::from((v >> (12 - 4 * i)) & 0xF)];
+    }
+    // ASCII throughout
+    std::str::from_utf8(buf).unwrap_or("0x????")
 }
 
 /// JSON of one Hi226 frame (field names as in the protocol docs, units in the names).
@@ -105,9 +174,9 @@ pub fn hi226_file(path: &Path, out: &mut dyn Write, err: &mut dyn Write) -> Resu
     let mut handle = |ev: hi226::Event, dec_pos: u64| match ev {
         hi226::Event::Frame(f) => {
             let len = u64::from(f.payload_len) + hi226::HEADER_LEN as u64;
-            let line = hi226_json(&f, index, dec_pos.saturating_sub(len));
+            let r = write_hi226_line(out, &f, index, dec_pos.saturating_sub(len));
             index += 1;
-            if let Err(e) = writeln!(out, "{line}") {
+            if let Err(e) = r {
                 io_err.get_or_insert(e);
             }
         }
