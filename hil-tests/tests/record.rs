@@ -160,6 +160,9 @@ fn a_recording_is_read_by_python_mcap_with_the_published_counts_and_values() {
             logs.to_str().unwrap(),
             "--duration",
             &secs.to_string(),
+            // the live view too (no client), so that its health topic is in the log
+            "--view",
+            "127.0.0.1:0",
         ],
         &ns,
     );
@@ -273,6 +276,15 @@ fn a_recording_is_read_by_python_mcap_with_the_published_counts_and_values() {
         if *name == "wheel_cmd_fate" {
             // One per command, not a rate.
             assert_eq!(n, commands, "a fate for every command in the log");
+        } else if *name == "cloud" {
+            // With each grid, when the map changed (and no sooner than the map worker's
+            // bound allows), not a rate.
+            let maps = log.counts.get("/map").copied().unwrap_or(0);
+            assert!(
+                n >= 1,
+                "{name}: {n} messages on {} ({maps} grids)",
+                ch.topic
+            );
         } else {
             assert!(
                 n as f64 >= 0.5 * secs as f64,
