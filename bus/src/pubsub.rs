@@ -264,6 +264,20 @@ impl<T: Message> Subscriber<T> {
         })
     }
 
+    /// The newest queued sample in place, dropping the older ones (their memory goes
+    /// back to the publisher at once), with how many were dropped: for consumers that
+    /// only ever want the latest frame, grid or cloud.
+    pub fn recv_newest(&self) -> Result<(Option<Sample<T>>, u64), BusError> {
+        let mut newest = None;
+        let mut skipped = 0;
+        while let Some(s) = self.recv_sample()? {
+            if newest.replace(s).is_some() {
+                skipped += 1;
+            }
+        }
+        Ok((newest, skipped))
+    }
+
     /// Sleeps until a publisher notifies or `timeout` passes. Returns whether a
     /// notification arrived. Always drain with [`Subscriber::recv`] after waking: one
     /// notification may stand for several samples.

@@ -5,14 +5,13 @@
 
 use std::io::Write;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::sync::atomic::AtomicBool;
 
 use anyhow::{Result, bail};
 use viwo_bus::{Message, TopicFn};
 use viwo_core::time::{Clock, MonotonicClock};
 
-use crate::bus_tools::{open_bus, with_topic};
+use crate::bus_tools::{Listened, listen, open_bus, with_topic};
 
 /// `viwo delay`.
 #[derive(Debug, clap::Args)]
@@ -113,58 +112,51 @@ fn delay_t<T: Message>(ns: &str, args: &DelayArgs, stop: Arc<AtomicBool>) -> Res
     let clock = MonotonicClock::new();
     let bus = open_bus(ns, "delay")?;
     let sub = bus.subscriber::<T>()?;
-    // What was queued before we started (history) is old by design.
-    while sub.recv_sample()?.is_some() {}
-    let start = clock.now_ns();
-    let end = args.duration.map(|d| start + (d * 1e9) as u64);
     let mut total = Delays::default();
     let mut window = Delays::default();
-    let mut next_print = start + 1_000_000_000;
     let mut out = std::io::stdout().lock();
-    while !stop.load(Ordering::Relaxed) {
-        let now = clock.now_ns();
-        if end.is_some_and(|e| now >= e) {
-            break;
-        }
-        let left = end.map(|e| e - now).unwrap_or(u64::MAX).min(200_000_000);
-        sub.wait(Duration::from_nanos(left))?;
-        while let Some(m) = sub.recv_sample()? {
-            // the receive time of this message, not of the batch
-            let t = clock.now_ns();
-            let Some(stamp) = m.stamp_ns() else { continue };
-            let d = t as i64 - stamp as i64;
-            total.add(d, m.seq());
-            window.add(d, m.seq());
-        }
-        let t = clock.now_ns();
-        if t >= next_print {
-            next_print += 1_000_000_000;
-            if !args.json {
-                if window.ns.is_empty() {
-                    writeln!(out, "{name}: no new messages")?;
-                } else {
-                    let [p50, p90, p99, max] = window.percentiles();
-                    writeln!(
-                        out,
-                        "{name}: delay p50 {:.3} ms, p90 {:.3} ms, p99 {:.3} ms, max {:.3} ms \
-                         (last {} messages; total {}, lost {}, duplicated {})",
-                        ms(p50),
-                        ms(p90),
-                        ms(p99),
-                        ms(max),
-                        window.ns.len(),
-                        total.ns.len(),
-                        total.lost,
-                        total.duplicated
-                    )?;
+    // (what was queued before we started, history, is old by design: not counted)
+    let start = listen(&sub, &clock, args.duration, &stop, |l| {
+        match l {
+            Listened::Batch(sub) => {
+                while let Some(m) = sub.recv_sample()? {
+                    // the receive time of this message, not of the batch
+                    let t = clock.now_ns();
+                    let Some(stamp) = m.stamp_ns() else { continue };
+                    let d = t as i64 - stamp as i64;
+                    total.add(d, m.seq());
+                    window.add(d, m.seq());
                 }
             }
-            window = Delays {
-                last_seq: window.last_seq,
-                ..Delays::default()
-            };
+            Listened::Second => {
+                if !args.json {
+                    if window.ns.is_empty() {
+                        writeln!(out, "{name}: no new messages")?;
+                    } else {
+                        let [p50, p90, p99, max] = window.percentiles();
+                        writeln!(
+                            out,
+                            "{name}: delay p50 {:.3} ms, p90 {:.3} ms, p99 {:.3} ms, max \
+                             {:.3} ms (last {} messages; total {}, lost {}, duplicated {})",
+                            ms(p50),
+                            ms(p90),
+                            ms(p99),
+                            ms(max),
+                            window.ns.len(),
+                            total.ns.len(),
+                            total.lost,
+                            total.duplicated
+                        )?;
+                    }
+                }
+                window = Delays {
+                    last_seq: window.last_seq,
+                    ..Delays::default()
+                };
+            }
         }
-    }
+        Ok(())
+    })?;
     let secs = clock.now_ns().saturating_sub(start) as f64 * 1e-9;
     let [p50, p90, p99, max] = total.percentiles();
     if args.json {

@@ -2,14 +2,13 @@
 
 use std::io::Write;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::sync::atomic::AtomicBool;
 
 use anyhow::{Result, bail};
 use viwo_bus::{Message, TopicFn};
 use viwo_core::time::{Clock, MonotonicClock};
 
-use crate::bus_tools::{open_bus, with_topic};
+use crate::bus_tools::{Listened, listen, open_bus, with_topic};
 
 /// `viwo hz`.
 #[derive(Debug, clap::Args)]
@@ -84,44 +83,38 @@ fn hz_t<T: Message>(
     let clock = MonotonicClock::new();
     let bus = open_bus(ns, "hz")?;
     let sub = bus.subscriber::<T>()?;
-    // Samples queued before we started (history) would distort the rate.
-    while sub.recv_sample()?.is_some() {}
-    let start = clock.now_ns();
-    let end = duration.map(|d| start + (d * 1e9) as u64);
     let mut total = RateStats::default();
     let mut window = RateStats::default();
-    let mut next_print = start + 1_000_000_000;
     let mut out = std::io::stdout().lock();
-    while !stop.load(Ordering::Relaxed) {
-        let now = clock.now_ns();
-        if end.is_some_and(|e| now >= e) {
-            break;
-        }
-        let left = end.map(|e| e - now).unwrap_or(u64::MAX).min(200_000_000);
-        sub.wait(Duration::from_nanos(left))?;
-        let t = clock.now_ns();
-        while let Some(m) = sub.recv_sample()? {
-            total.add(t, m.seq());
-            window.add(t, m.seq());
-        }
-        if t >= next_print {
-            next_print += 1_000_000_000;
-            if window.count >= 2 {
-                writeln!(
-                    out,
-                    "{name}: average rate {:.2} Hz (last {} messages, total {}, lost {})",
-                    window.rate_hz(),
-                    window.count,
-                    total.count,
-                    total.lost
-                )?;
-            } else {
-                writeln!(out, "{name}: no new messages")?;
+    // (samples queued before we started, history, would distort the rate: not counted)
+    let start = listen(&sub, &clock, duration, &stop, |l| {
+        match l {
+            Listened::Batch(sub) => {
+                let t = clock.now_ns();
+                while let Some(m) = sub.recv_sample()? {
+                    total.add(t, m.seq());
+                    window.add(t, m.seq());
+                }
             }
-            out.flush()?;
-            window = RateStats::default();
+            Listened::Second => {
+                if window.count >= 2 {
+                    writeln!(
+                        out,
+                        "{name}: average rate {:.2} Hz (last {} messages, total {}, lost {})",
+                        window.rate_hz(),
+                        window.count,
+                        total.count,
+                        total.lost
+                    )?;
+                } else {
+                    writeln!(out, "{name}: no new messages")?;
+                }
+                out.flush()?;
+                window = RateStats::default();
+            }
         }
-    }
+        Ok(())
+    })?;
     let secs = clock.secs_since(start);
     if total.count < 2 {
         writeln!(

@@ -191,11 +191,7 @@ impl Ros2Thread {
             }
         }
         // The newest grid only (the bus keeps one; ROS 2 latches one).
-        let mut grid = None;
-        while let Some(m) = self.map.recv_sample()? {
-            grid = Some(m);
-        }
-        if let Some(m) = grid {
+        if let (Some(m), _) = self.map.recv_newest()? {
             worked = true;
             if let Err(e) = self.bridge.map(&m) {
                 self.report(&e);

@@ -420,13 +420,8 @@ impl Component for SlamThread {
         }
         // The newest frame only: older ones are dropped (their memory goes back to the
         // camera as soon as the next one is taken).
-        let mut latest = None;
-        while let Some(s) = self.camera.recv_sample()? {
-            if latest.is_some() {
-                self.counts.skipped += 1;
-            }
-            latest = Some(s);
-        }
+        let (latest, skipped) = self.camera.recv_newest()?;
+        self.counts.skipped += skipped;
         let Some(frame) = latest else {
             return Ok(Progress::Idle);
         };

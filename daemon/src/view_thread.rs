@@ -125,27 +125,15 @@ impl ViewThread {
             v.imu(&s);
         }
         // The newest frame, grid and cloud only: older ones are not worth a client's bandwidth.
-        let mut frame = None;
-        while let Some(f) = self.camera.recv_sample()? {
-            frame = Some(f);
-        }
-        if let Some(f) = frame {
+        if let (Some(f), _) = self.camera.recv_newest()? {
             worked = true;
             v.camera(&f);
         }
-        let mut grid = None;
-        while let Some(m) = self.map.recv_sample()? {
-            grid = Some(m);
-        }
-        if let Some(m) = grid {
+        if let (Some(m), _) = self.map.recv_newest()? {
             worked = true;
             v.map(&m);
         }
-        let mut cloud = None;
-        while let Some(m) = self.cloud.recv_sample()? {
-            cloud = Some(m);
-        }
-        if let Some(m) = cloud {
+        if let (Some(m), _) = self.cloud.recv_newest()? {
             worked = true;
             v.cloud(&m);
         }
