@@ -487,7 +487,8 @@ fn summary(
     writeln!(
         out,
         "frames: {}, tracked {} ({:.1} %), lost {}, relocalizations {}, recovered by \
-         descriptor matching {}, by dense alignment {}, placed by dense alignment alone {}",
+         descriptor matching {}, by dense alignment {}, placed by dense alignment alone {}, \
+         by depth on the floor {}",
         s.frames,
         s.tracked,
         pct(s.tracked),
@@ -495,7 +496,8 @@ fn summary(
         s.relocalizations,
         s.recoveries,
         s.dense_recoveries,
-        s.dense_tracked
+        s.dense_tracked,
+        s.depth_tracked
     )?;
     writeln!(
         out,

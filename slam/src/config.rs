@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 use crate::dense::DenseConfig;
+use crate::depth_align::DepthAlignConfig;
 use crate::features::FeatureConfig;
 use crate::frontend::TrackerConfig;
 use crate::graph::GraphConfig;
@@ -103,6 +104,8 @@ pub struct SlamConfig {
     pub tracking: TrackerConfig,
     /// Dense alignment when the features give no pose.
     pub dense: DenseConfig,
+    /// Depth alignment on the floor when the features give no pose.
+    pub depth_align: DepthAlignConfig,
     /// Loop closure and proximity links.
     pub loop_closure: LoopConfig,
     /// Pose graph optimization.
@@ -126,6 +129,7 @@ impl Default for SlamConfig {
             features: FeatureConfig::default(),
             tracking: TrackerConfig::default(),
             dense: DenseConfig::default(),
+            depth_align: DepthAlignConfig::default(),
             loop_closure: LoopConfig::default(),
             graph: GraphConfig::default(),
             memory: MemoryConfig::default(),
@@ -209,6 +213,9 @@ impl SlamConfig {
                 "tracking.local_ba_keyframes",
                 "must be ≤ 32 (0 = off; the adjustment is dense in the keyframes)",
             );
+        }
+        for p in self.depth_align.problems() {
+            bad(&p.key, &p.message);
         }
         for p in self.dense.problems() {
             bad(&p.key, &p.message);

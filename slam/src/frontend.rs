@@ -920,7 +920,11 @@ impl Tracker {
     }
 
     /// The estimate's covariance in the filter's convention, inflated and floored.
-    fn output_covariance(&self, pose: &Isometry3<f64>, cov_left: &Matrix6<f64>) -> Matrix6<f64> {
+    pub fn output_covariance(
+        &self,
+        pose: &Isometry3<f64>,
+        cov_left: &Matrix6<f64>,
+    ) -> Matrix6<f64> {
         // T_wc = T_cw⁻¹: position error −R_wc ρ, rotation (right, camera axes) −φ.
         let r = pose.rotation.to_rotation_matrix().into_inner();
         let mut j = Matrix6::<f64>::zeros();

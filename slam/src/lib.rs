@@ -7,7 +7,9 @@
 //! * [`features`]: FAST-9 keypoints spread over a grid, 256-bit BRIEF descriptors;
 //! * [`frontend`]: frame-to-map tracking (guided matching, RANSAC + PnP refinement,
 //!   covariance for the filter), keyframe policy; [`dense`]: direct RGB-D alignment on
-//!   grey and depth (its fallback on blurred frames and fast swings);
+//!   grey and depth (its fallback on blurred frames and fast swings); [`depth_align`]:
+//!   point-to-plane alignment of depth on the floor (a ground robot's fallback where the
+//!   corners run out, e.g. facing a bare wall);
 //! * [`vocabulary`], [`loop_closure`]: bag of binary words (shipped vocabulary), TF-IDF
 //!   scoring, RTAB-Map's Bayes filter over loop hypotheses;
 //! * [`graph`]: SE(3) pose graph, sparse Levenberg–Marquardt, Cauchy kernel, rejection of
@@ -25,6 +27,7 @@ pub mod camera;
 pub mod config;
 pub mod db;
 pub mod dense;
+pub mod depth_align;
 pub mod error;
 pub mod features;
 pub mod frontend;

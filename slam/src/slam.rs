@@ -12,6 +12,7 @@ use crate::camera::{Intrinsics, RgbdView};
 use crate::config::{SlamConfig, SlamMode};
 use crate::db::{CloudPoint, MapDb, NodeData, StoredNode};
 use crate::dense::{DenseAligner, DenseFrame, DenseResult};
+use crate::depth_align::{DepthAlignResult, DepthAligner, DepthRef, camera_covariance};
 use crate::error::SlamError;
 use crate::features::hamming;
 use crate::frontend::{CameraMotion, Correspondence, Gate, Lcg, MapPoint, Tracker, solve_pose};
@@ -192,6 +193,9 @@ pub struct SlamStats {
     pub dense_recoveries: u64,
     /// Frames placed by dense alignment alone (blurred, too few corners).
     pub dense_tracked: u64,
+    /// Frames placed by depth alignment on the floor (too few corners, e.g. a bare
+    /// wall), the position the depth does not fix left to the filter.
+    pub depth_tracked: u64,
     /// Local bundle adjustments run (one per keyframe made while tracking).
     pub local_adjustments: u64,
     /// Observations the local adjustments dropped as outliers.
@@ -300,6 +304,11 @@ pub struct Slam {
     dense_cur: DenseFrame,
     /// Frames in a row placed by dense alignment alone.
     dense_chain: usize,
+    /// Depth alignment on the floor, its reference (the last tracked frame) and the
+    /// frames in a row it placed.
+    depth: DepthAligner,
+    depth_ref: DepthRef,
+    depth_chain: usize,
     /// Per keyframe of the local adjustment's window, the points it was tracked on:
     /// `(node, keypoint in the node, keypoint in this keyframe)`.
     kf_obs: BTreeMap<u64, Vec<(u64, u32, u32)>>,
@@ -344,6 +353,9 @@ const VELOCITY_MAX_GAP_NS: i64 = 300_000_000;
 const DENSE_MAX_STEP_M: f64 = 0.15;
 /// … and deg.
 const DENSE_MAX_STEP_DEG: f64 = 30.0;
+/// A frame placed by depth alignment on fewer than this share of the reference's
+/// surfaces becomes the next reference (the view moves on from it).
+const DEPTH_REREFERENCE_FRACTION: f64 = 0.8;
 /// Keyframes matched by descriptor alone when guided tracking fails or is weak.
 const RECOVERY_KEYFRAMES: usize = 3;
 /// … and deg: the gyro keeps the heading to a fraction of a degree while lost.
@@ -426,6 +438,14 @@ impl Slam {
             dense_ref: DenseRef::default(),
             dense_cur: DenseFrame::default(),
             dense_chain: 0,
+            depth: DepthAligner::new(
+                cfg.depth_align.clone(),
+                k,
+                cfg.tracking.min_depth_m,
+                cfg.tracking.max_depth_m,
+            ),
+            depth_ref: DepthRef::default(),
+            depth_chain: 0,
             kf_obs: BTreeMap::new(),
             cfg,
             k,

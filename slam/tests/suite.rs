@@ -2,7 +2,7 @@
 //! paths nobody scripted through the loop room, one starting in motion (seed 8) and one
 //! turning in place from its first instant (seed 2, no standstill for the filter to
 //! initialize on), at 10 fps. No path may diverge, lose many frames, or come out worse in
-//! `viwo` than in `vo+wheel`.
+//! `viwo` than in `vo+wheel`; a turn to a bare wall is tracked on its depth (seed 17).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
@@ -145,6 +145,40 @@ fn a_map_begun_in_motion_does_not_pin_the_filters_tilt() {
     );
     assert!(
         viwo.ape_slam_m <= 0.05,
+        "seed {seed}: viwo APE {} m",
+        viwo.ape_slam_m
+    );
+}
+
+/// Seed 17 turns to a bare part of the room at 23–25 s: 10–54 corners, 10–20 of them
+/// with depth, against the 25 inliers a pose needs. Before depth alignment on the floor
+/// the filter carried those frames on IMU and wheels alone (5.0 % of the path's frames
+/// lost); the depth still sees the wall and the floor, which fix the distance and the
+/// heading.
+#[test]
+fn a_bare_wall_is_tracked_on_its_depth() {
+    let seed = 17;
+    let viwo = viwo_on_suite_path(seed, 26.0);
+    let s = &viwo.result.stats;
+    println!(
+        "seed {seed}: viwo APE SLAM {:.4} m, fused {:.4} m, {:.1} % lost, {} frames placed by depth",
+        viwo.ape_slam_m,
+        viwo.ape_fused_m,
+        viwo.lost_pct(),
+        s.depth_tracked
+    );
+    assert!(
+        s.depth_tracked >= 5,
+        "seed {seed}: {} frames placed by depth",
+        s.depth_tracked
+    );
+    assert!(
+        viwo.lost_pct() <= 2.0,
+        "seed {seed}: viwo lost {:.1} % of the frames",
+        viwo.lost_pct()
+    );
+    assert!(
+        viwo.ape_slam_m <= 0.03,
         "seed {seed}: viwo APE {} m",
         viwo.ape_slam_m
     );

@@ -27,6 +27,7 @@ impl Slam {
                 self.last_pose = Some(pred);
                 self.last_tracked = Some(pred);
                 self.keep_dense_ref(view, pred, odom.is_some());
+                self.keep_depth_ref(view, pred, odom.is_some(), res.covariance);
                 if let (Some(a), Some(b)) = (tb, self.now_ms()) {
                     res.timings.backend_ms = b - a;
                 }
@@ -126,6 +127,35 @@ impl Slam {
                 self.dense_ref.built = true;
                 return Ok(());
             }
+        }
+        if tracked.is_none()
+            && odom.is_some()
+            && let Some(d) = self.depth_align(view, &pred)
+            && gate.is_none_or(|g| g.holds(&d.pose))
+            && let Some(floor) = self.floor
+        {
+            // Too few corners (a bare wall), but the depth still sees surfaces: the pose
+            // on the floor from them, what they do not fix left to the filter's pose
+            // with a covariance that says so. Never a keyframe.
+            self.stats.depth_tracked += 1;
+            self.depth_chain += 1;
+            self.lost_frames = 0;
+            res.status = TrackingStatus::Tracking;
+            res.pose_map_camera = Some(d.pose);
+            // Aligned to the reference: its uncertainty comes along (a turn in place on
+            // depth alone holds the reference's heading error, which the gyro would not).
+            res.covariance = self
+                .tracker
+                .output_covariance(&d.pose, &camera_covariance(&floor, &d.covariance))
+                + self.depth_ref.covariance();
+            res.inliers = 0;
+            self.last_pose = Some(d.pose);
+            self.last_tracked = Some(d.pose);
+            // The view moves on from the reference: this frame is the next one.
+            if d.inlier_fraction < DEPTH_REREFERENCE_FRACTION {
+                self.depth_ref.keep(view.depth, d.pose, res.covariance);
+            }
+            return Ok(());
         }
         let tb = self.now_ms();
         match tracked {
@@ -294,8 +324,10 @@ impl Slam {
                     }
                 }
                 self.dense_chain = 0;
+                self.depth_chain = 0;
                 if let Some(p) = self.last_pose {
                     self.keep_dense_ref(view, p, odom.is_some());
+                    self.keep_depth_ref(view, p, odom.is_some(), res.covariance);
                 }
             }
             None => {
@@ -463,6 +495,40 @@ impl Slam {
         r.depth.extend_from_slice(view.depth);
         r.pose = Some(pose);
         r.built = false;
+    }
+
+    /// Keeps the frame just tracked (its depth) as the reference of depth alignment on
+    /// the floor, at `T_map_camera` `pose`: only where that alignment runs (on the floor,
+    /// with odometry).
+    pub(super) fn keep_depth_ref(
+        &mut self,
+        view: &RgbdView<'_>,
+        pose: Isometry3<f64>,
+        odom: bool,
+        cov: Matrix6<f64>,
+    ) {
+        if self.cfg.depth_align.enabled && odom && self.planar {
+            self.depth_ref.keep(view.depth, pose, cov);
+        }
+    }
+
+    /// Depth alignment of the current frame on the floor from `pred`, if it is on and
+    /// has not placed too many frames in a row.
+    pub(super) fn depth_align(
+        &mut self,
+        view: &RgbdView<'_>,
+        pred: &Isometry3<f64>,
+    ) -> Option<DepthAlignResult> {
+        if !self.cfg.depth_align.enabled
+            || !self.planar
+            || self.depth_chain >= self.cfg.depth_align.max_frames
+            || !self.depth_ref.is_set()
+        {
+            return None;
+        }
+        let floor = self.floor?;
+        self.depth
+            .align(&mut self.depth_ref, view.depth, &floor, pred)
     }
 
     /// Holds tracking and the graph to `floor` from now on.
