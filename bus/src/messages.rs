@@ -354,6 +354,9 @@ pub struct TransformMsg {
 pub struct SimTruth {
     /// Host time of the sample instant, ns.
     pub t_true_ns: u64,
+    /// Host time the sample's frame left the simulated device (its last byte written to
+    /// the pty or the CAN frame sent), ns; 0 for a frame not sent.
+    pub t_wire_ns: u64,
     /// True base_link position in the world (odom at start = world), m.
     pub position_m: [f64; 3],
     /// True heading, rad (unwrapped).

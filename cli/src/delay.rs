@@ -62,6 +62,14 @@ pub struct Delays {
 }
 
 impl Delays {
+    /// Delays `ns` (no sequence numbers).
+    pub fn from_ns(ns: Vec<i64>) -> Delays {
+        Delays {
+            ns,
+            ..Delays::default()
+        }
+    }
+
     fn add(&mut self, delay_ns: i64, seq: Option<u64>) {
         self.ns.push(delay_ns);
         if let Some(s) = seq {

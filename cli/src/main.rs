@@ -10,6 +10,7 @@ mod echo;
 mod eval_cmd;
 mod fusion_cmd;
 mod hz;
+mod latency;
 mod log_cmd;
 mod log_samples;
 mod map_cmd;
@@ -59,6 +60,9 @@ enum Cmd {
     Hz(hz::HzArgs),
     /// How old each message of a topic is on arrival (receive time minus its stamp).
     Delay(delay::DelayArgs),
+    /// The pipeline's latency per stage in `viwod --sim`: IMU and encoder frames from
+    /// the wire to the fused pose, camera frames to the corrected pose.
+    Latency(latency::LatencyArgs),
     /// Field logs: summary and recovery.
     Log {
         #[command(subcommand)]
@@ -137,6 +141,7 @@ fn uses_bus(cmd: &Cmd) -> bool {
         | Cmd::Echo(_)
         | Cmd::Hz(_)
         | Cmd::Delay(_)
+        | Cmd::Latency(_)
         | Cmd::Status(_)
         | Cmd::Command { .. }
         | Cmd::Tf(_)
@@ -163,6 +168,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Echo(a) => echo::run(&ns, &a, stop_flag()?)?,
         Cmd::Hz(a) => hz::run(&ns, &a, stop_flag()?)?,
         Cmd::Delay(a) => delay::run(&ns, &a, stop_flag()?)?,
+        Cmd::Latency(a) => latency::run(&ns, &a, stop_flag()?)?,
         Cmd::Status(a) => status::run(&ns, &a)?,
         Cmd::Command { cmd } => robot_cmd::run(&ns, &cmd, stop_flag()?)?,
         Cmd::Tf(a) => tf::run(&ns, &a)?,

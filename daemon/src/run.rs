@@ -580,6 +580,7 @@ fn sim_truth(t: &Truth, motion: &dyn Motion, t0_ns: u64) -> SimTruth {
     let st = motion.state(t_true_s);
     let mut m = SimTruth {
         t_true_ns: t0_ns + (t_true_s * 1e9).round() as u64,
+        t_wire_ns: t.t_wire_ns(),
         position_m: [st.x_m, st.y_m, 0.0],
         yaw_rad: st.yaw_rad,
         v_m_s: st.v_m_s,

@@ -57,6 +57,10 @@ fn rates_from_another_process_are_200_and_100_hz_with_zero_crc_errors() {
             &ns_delay,
         )
     });
+    // and the latency per stage, from the simulator's wire times, in a fourth
+    let ns_lat = ns.clone();
+    let latency =
+        std::thread::spawn(move || viwo(&["latency", "--duration", "10", "--json"], &ns_lat));
     let (st, out, err) = viwo(&["hz", "wheel", "--duration", "10"], &ns);
     assert!(st.success(), "{out}{err}");
     let (wheel_hz, wheel_n, wheel_lost) = parse_hz_summary(&out).expect("wheel summary");
@@ -85,6 +89,37 @@ fn rates_from_another_process_are_200_and_100_hz_with_zero_crc_errors() {
         .map(|k| v[k].as_f64().unwrap())
         .collect();
     assert!(p[0] > 0.0 && p.windows(2).all(|w| w[0] <= w[1]), "{v}");
+
+    let (st, out, err) = latency.join().unwrap();
+    assert!(st.success(), "{out}{err}");
+    println!("viwo latency: {}", out.trim());
+    let v: serde_json::Value = serde_json::from_str(out.trim()).expect("one JSON object");
+    let m = &v["matched"];
+    let n = |k: &str| m[k].as_u64().unwrap();
+    // every sample found its wire time (by the device's raw time) and every IMU sample
+    // its fused pose (by stamp), bar the first and last few of the 10 s
+    assert!(
+        n("imu") >= 1900 && n("imu_with_truth") + 5 >= n("imu"),
+        "{m}"
+    );
+    assert!(n("imu_with_pose") + 5 >= n("imu"), "{m}");
+    assert!(
+        n("wheel") >= 950 && n("wheel_with_truth") + 5 >= n("wheel"),
+        "{m}"
+    );
+    assert!(
+        n("frames") >= 100 && n("frames_with_visual_pose") >= 50,
+        "{m}"
+    );
+    for s in v["stages"].as_array().unwrap() {
+        let q: Vec<f64> = ["p50_us", "p90_us", "p99_us", "max_us"]
+            .iter()
+            .map(|k| s[k].as_f64().unwrap())
+            .collect();
+        // each stage ends after it starts, on the one host clock
+        assert!(s["n"].as_u64().unwrap() > 0 && q[0] > 0.0, "{s}");
+        assert!(q.windows(2).all(|w| w[0] <= w[1]), "{s}");
+    }
 
     let lines = d.lines();
     let status: Vec<_> = lines

@@ -311,7 +311,7 @@ pub fn decode_wheel_command(b: &[u8]) -> Result<viwo_bus::WheelCommandMsg, CdrEr
 pub fn viwo_truth_schema() -> Schema {
     Schema {
         name: "viwo_msgs/msg/SimTruth",
-        text: "uint64 t_true_ns\nfloat64[3] position_m\nfloat64 yaw_rad\nfloat64 v_m_s\nfloat64 omega_rad_s\nfloat64[3] gyro_bias_rad_s\nfloat64[3] accel_bias_m_s2\nfloat64 effective_track_m\nint64[2] ticks\nuint32 device_time_raw\nuint8 device\n".into(),
+        text: "uint64 t_true_ns\nfloat64[3] position_m\nfloat64 yaw_rad\nfloat64 v_m_s\nfloat64 omega_rad_s\nfloat64[3] gyro_bias_rad_s\nfloat64[3] accel_bias_m_s2\nfloat64 effective_track_m\nint64[2] ticks\nuint32 device_time_raw\nuint8 device\nuint64 t_wire_ns\n".into(),
     }
 }
 
@@ -422,7 +422,7 @@ pub fn encode_truth(t: &SimTruth, w: &mut CdrWriter) {
         .f64s(&t.gyro_bias_rad_s)
         .f64s(&t.accel_bias_m_s2);
     w.f64(t.effective_track_m).i64(t.ticks[0]).i64(t.ticks[1]);
-    w.u32(t.device_time_raw).u8(t.device);
+    w.u32(t.device_time_raw).u8(t.device).u64(t.t_wire_ns);
 }
 
 /// Back from `viwo_msgs/SimTruth`.
@@ -440,6 +440,8 @@ pub fn decode_truth(b: &[u8]) -> Result<SimTruth, CdrError> {
         ticks: [r.i64()?, r.i64()?],
         device_time_raw: r.u32()?,
         device: r.u8()?,
+        // Absent from logs written before it was added.
+        t_wire_ns: r.u64().unwrap_or(0),
         reserved: [0; 3],
     })
 }

@@ -305,17 +305,18 @@ impl CanPump {
                 break;
             }
             let (_t, out) = self.model.next_output();
-            let (msg, encoder) = match out {
-                Stm32Output::Encoder(s) => {
-                    if let Some(sink) = self.truth.as_mut() {
-                        sink(&Truth::Wheel(s));
-                    }
-                    (Message::EncoderSample(s.msg), true)
-                }
-                Stm32Output::Other(m) => (m, false),
+            let (msg, truth) = match out {
+                Stm32Output::Encoder(s) => (Message::EncoderSample(s.msg), Some(s)),
+                Stm32Output::Other(m) => (m, None),
             };
             self.last_write_ns = due;
-            self.send(&msg, encoder);
+            let sent = self.send(&msg, truth.is_some());
+            if let (Some(sink), Some(mut s)) = (self.truth.as_mut(), truth) {
+                if sent {
+                    s.t_wire_ns = self.clock.now_ns();
+                }
+                sink(&Truth::Wheel(s));
+            }
             self.update_commands();
         }
     }
@@ -345,7 +346,8 @@ impl CanPump {
         }
     }
 
-    fn send(&mut self, msg: &Message, encoder: bool) {
+    /// Sends one message; whether it went out.
+    fn send(&mut self, msg: &Message, encoder: bool) -> bool {
         let now = self.clock.now_ns();
         let lost = now < self.silent_until_ns
             || self.restart_at_ns.is_some()
@@ -366,6 +368,7 @@ impl CanPump {
                 CanSimStats::inc(&self.stats.encoders_lost);
             }
         }
+        sent
     }
 
     fn send_error(&mut self, cause: ErrorCause) {

@@ -96,7 +96,26 @@ pub enum Truth {
     Wheel(WheelSimSample),
 }
 
-/// Receives every sample's ground truth (called on the device thread; keep it cheap).
+impl Truth {
+    /// Host time the sample's frame left the device, ns (0: not sent).
+    pub fn t_wire_ns(&self) -> u64 {
+        match self {
+            Truth::Imu(s) => s.t_wire_ns,
+            Truth::Wheel(w) => w.t_wire_ns,
+        }
+    }
+
+    /// Sets [`Truth::t_wire_ns`].
+    pub fn set_wire_ns(&mut self, ns: u64) {
+        match self {
+            Truth::Imu(s) => s.t_wire_ns = ns,
+            Truth::Wheel(w) => w.t_wire_ns = ns,
+        }
+    }
+}
+
+/// Receives every sample's ground truth, right after its frame was sent (called on the
+/// device thread; keep it cheap).
 pub type TruthSink = Box<dyn FnMut(&Truth) + Send>;
 
 /// A device model the pump can drive.
@@ -395,11 +414,14 @@ impl<M: DeviceModel> Pump<M> {
             frame.clear();
             let bad_crc = self.pending.bad_crc > 0;
             let truth = self.model.emit(&mut frame, bad_crc);
-            if let (Some(sink), Some(t)) = (self.truth.as_mut(), truth.as_ref()) {
-                sink(t);
-            }
             self.last_write_ns = due;
-            self.send(&mut frame, bad_crc);
+            let sent = self.send(&mut frame, bad_crc);
+            if let (Some(sink), Some(mut t)) = (self.truth.as_mut(), truth) {
+                if sent {
+                    t.set_wire_ns(self.clock.now_ns());
+                }
+                sink(&t);
+            }
         }
         // Leave no path behind that points at a dead pty.
         self.pty = None;
@@ -413,12 +435,13 @@ impl<M: DeviceModel> Pump<M> {
         }
     }
 
-    fn send(&mut self, frame: &mut Vec<u8>, bad_crc: bool) {
+    /// Sends one frame; whether all of it went out.
+    fn send(&mut self, frame: &mut Vec<u8>, bad_crc: bool) -> bool {
         let now = self.clock.now_ns();
         let unplugged = self.pty.is_none();
         if unplugged || now < self.stall_until_ns {
             SimStats::inc(&self.stats.frames_lost);
-            return;
+            return false;
         }
         if bad_crc {
             self.pending.bad_crc -= 1;
@@ -448,7 +471,7 @@ impl<M: DeviceModel> Pump<M> {
             // real device sent it into the void (an overrun); it does not queue seconds
             // of frames for a reader that comes back later.
             SimStats::inc(&self.stats.frames_lost);
-            return;
+            return false;
         }
         let wait_ns = if late_ns > 2_000_000 {
             late_ns.min(100_000_000)
@@ -479,11 +502,12 @@ impl<M: DeviceModel> Pump<M> {
                 .fetch_add(written as u64, Ordering::Relaxed);
             if !failed && written == out.len() {
                 SimStats::inc(&self.stats.frames_sent);
-            } else {
-                // Nobody reads: the pty buffer is full, as a UART overrun.
-                SimStats::inc(&self.stats.frames_lost);
+                return true;
             }
+            // Nobody reads: the pty buffer is full, as a UART overrun.
+            SimStats::inc(&self.stats.frames_lost);
         }
+        false
     }
 
     /// Waits until host time `due_ns`, serving host bytes and faults meanwhile. Returns

@@ -141,6 +141,10 @@ pub struct ImuSimSample {
     pub gyro_bias_rad_s: [f64; 3],
     /// Accelerometer bias at this sample, m/s².
     pub accel_bias_m_s2: [f64; 3],
+    /// Host time the frame's last byte was handed to the link (the pty write returned,
+    /// the CAN frame was sent), ns: where the end-to-end latency starts. 0 for a frame
+    /// not sent (unplugged, stalled, overrun).
+    pub t_wire_ns: u64,
 }
 
 /// The simulated Hi226 sensor (no IO: frames only).
@@ -294,6 +298,7 @@ impl Hi226Model {
             truth,
             gyro_bias_rad_s: self.gyro_bias.into(),
             accel_bias_m_s2: self.accel_bias.into(),
+            t_wire_ns: 0,
         }
     }
 }

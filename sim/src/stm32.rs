@@ -117,6 +117,10 @@ pub struct WheelSimSample {
     pub ticks: [i64; 2],
     /// Effective track width at this instant, m.
     pub effective_track_m: f64,
+    /// Host time the frame's last byte was handed to the link (the pty write returned,
+    /// the CAN frame was sent), ns: where the end-to-end latency starts. 0 for a frame
+    /// not sent (unplugged, stalled, overrun).
+    pub t_wire_ns: u64,
 }
 
 /// What the STM32 has to send next.
@@ -340,6 +344,7 @@ impl Stm32Model {
                 msg,
                 ticks,
                 effective_track_m: self.effective_track_m(),
+                t_wire_ns: 0,
             };
             (t, Stm32Output::Encoder(s))
         } else if hb <= mo {
