@@ -97,14 +97,16 @@ fn rates_from_another_process_are_200_and_100_hz_with_zero_crc_errors() {
     let m = &v["matched"];
     let n = |k: &str| m[k].as_u64().unwrap();
     // every sample found its wire time (by the device's raw time) and every IMU sample
-    // its fused pose (by stamp), bar the first and last few of the 10 s
+    // its fused pose (by stamp), bar the last ones of the 10 s: viwod's supervisor puts
+    // the truth on the bus every ≤ 100 ms (20 IMU, 10 wheel samples), so the truth of
+    // the newest can come after the end (the wire time itself is taken on the device)
     assert!(
-        n("imu") >= 1900 && n("imu_with_truth") + 5 >= n("imu"),
+        n("imu") >= 1900 && n("imu_with_truth") + 40 >= n("imu"),
         "{m}"
     );
     assert!(n("imu_with_pose") + 5 >= n("imu"), "{m}");
     assert!(
-        n("wheel") >= 950 && n("wheel_with_truth") + 5 >= n("wheel"),
+        n("wheel") >= 950 && n("wheel_with_truth") + 20 >= n("wheel"),
         "{m}"
     );
     assert!(
