@@ -68,8 +68,8 @@ load_stop() {
 
 cells=${CELLS:-"slam,nort,idle slam,rt,idle slam,nort,load slam,rt,load noslam,nort,idle noslam,rt,idle noslam,nort,load noslam,rt,load"}
 summary="$tmp/summary.md"
-echo "| SLAM | [realtime] | load | IMU wire → pose p50 / p99 / max µs | wheel wire → pose p50 / p99 / max µs | camera stamp → corrected pose p50 / p99 / max ms | visual poses / frames | viwod CPU, % of a core (simulator) | log MB/h |" >"$summary"
-echo "|---|---|---|---|---|---|---|---|---|" >>"$summary"
+echo "| SLAM | [realtime] | load | IMU wire → pose p50 / p99 / max µs | wheel wire → pose p50 / p99 / max µs | camera frame → corrected pose p50 / p99 / max ms | camera stamp → corrected pose p50 / p99 / max ms | visual poses / frames | viwod CPU, % of a core (simulator) | log MB/h |" >"$summary"
+echo "|---|---|---|---|---|---|---|---|---|---|" >>"$summary"
 i=0
 for cell in $cells; do
     IFS=, read -r slam rt load <<<"$cell"
@@ -114,6 +114,7 @@ m = r["matched"]
 load = sys.argv[4] if sys.argv[4] == "idle" else f"loaded ({sys.argv[5]})"
 print(f"| {'on' if sys.argv[2] == 'slam' else 'off'} | {'on' if sys.argv[3] == 'rt' else 'off'} | {load} | "
       f"{us('imu: wire → fused pose received')} | {us('wheel: wire → fused pose received')} | "
+      f"{ms('camera: frame → corrected pose received')} | "
       f"{ms('camera: image stamp → corrected pose received')} | {m['frames_with_visual_pose']} / {m['frames']} | "
       f"{sys.argv[6]} | {sys.argv[7]} |")
 EOF

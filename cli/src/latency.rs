@@ -15,7 +15,8 @@
 //!   whose stamp is not older (the first that can hold it);
 //! * a camera frame by stamp to its visual pose, and that to the first pose received
 //!   after it (the filter's corrected pose): image stamp → frame received, frame →
-//!   visual pose, visual pose → corrected pose, and image stamp → corrected pose.
+//!   visual pose, visual pose → corrected pose, frame → corrected pose and image stamp →
+//!   corrected pose.
 
 use std::collections::HashMap;
 use std::io::Write;
@@ -142,8 +143,8 @@ pub fn analyse(r: &Recorded) -> (Vec<Stage>, Matched) {
         }
     }
     let vp_of: HashMap<u64, u64> = r.visual.iter().map(|&(s, rv)| (s, rv)).collect();
-    let (mut cam_bus, mut cam_vp, mut vp_fix, mut cam_e2e) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut cam_bus, mut cam_vp, mut vp_fix, mut cam_fix, mut cam_e2e) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for &(stamp, recv) in &r.camera {
         cam_bus.push(d(stamp, recv));
         if let Some(&v) = vp_of.get(&stamp) {
@@ -152,6 +153,7 @@ pub fn analyse(r: &Recorded) -> (Vec<Stage>, Matched) {
             let i = r.odom.partition_point(|&(_, rv)| rv <= v);
             if let Some(&(_, p)) = r.odom.get(i) {
                 vp_fix.push(d(v, p));
+                cam_fix.push(d(recv, p));
                 cam_e2e.push(d(stamp, p));
             }
         }
@@ -192,6 +194,10 @@ pub fn analyse(r: &Recorded) -> (Vec<Stage>, Matched) {
         Stage {
             name: "camera: visual pose → corrected pose received",
             ns: vp_fix,
+        },
+        Stage {
+            name: "camera: frame → corrected pose received",
+            ns: cam_fix,
         },
         Stage {
             name: "camera: image stamp → corrected pose received",
@@ -390,6 +396,7 @@ mod tests {
             get("camera: visual pose → corrected pose received"),
             [1_900]
         );
+        assert_eq!(get("camera: frame → corrected pose received"), [3_900]);
         assert_eq!(
             get("camera: image stamp → corrected pose received"),
             [6_850]
