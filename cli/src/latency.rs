@@ -103,22 +103,32 @@ pub fn analyse(r: &Recorded) -> (Vec<Stage>, Matched) {
         frames: r.camera.len(),
         ..Matched::default()
     };
-    let (mut imu_bus, mut imu_pose, mut imu_e2e) = (Vec::new(), Vec::new(), Vec::new());
-    for &(raw, stamp, recv) in &r.imu {
-        let w = wire.get(&(DeviceKind::Imu as u8, raw)).copied();
-        if let Some(w) = w {
-            m.imu_with_truth += 1;
-            imu_bus.push(d(w, recv));
-        }
-        if let Some(&p) = pose_of.get(&stamp) {
-            m.imu_with_pose += 1;
-            imu_pose.push(d(recv, p));
+    // Per sample `(raw, stamp, received)` of `device`: wire → received, received → its
+    // pose, wire → its pose, with `pose` finding the pose; the counts matched.
+    let chain = |samples: &[(u32, u64, u64)],
+                 device: DeviceKind,
+                 pose: &dyn Fn(u64, u64) -> Option<u64>| {
+        let (mut bus, mut to_pose, mut e2e) = (Vec::new(), Vec::new(), Vec::new());
+        for &(raw, stamp, recv) in samples {
+            let w = wire.get(&(device as u8, raw)).copied();
             if let Some(w) = w {
-                imu_e2e.push(d(w, p));
+                bus.push(d(w, recv));
+            }
+            if let Some(p) = pose(recv, stamp) {
+                to_pose.push(d(recv, p));
+                if let Some(w) = w {
+                    e2e.push(d(w, p));
+                }
             }
         }
-    }
-    // The first pose received at or after `after` whose stamp is not older than `stamp`.
+        (bus, to_pose, e2e)
+    };
+    // An IMU sample's own pose, by stamp.
+    let (imu_bus, imu_pose, imu_e2e) = chain(&r.imu, DeviceKind::Imu, &|_, stamp| {
+        pose_of.get(&stamp).copied()
+    });
+    // An encoder sample's: the first pose received at or after it whose stamp is not
+    // older.
     let first_pose = |after: u64, stamp: u64| -> Option<u64> {
         let i = r.odom.partition_point(|&(_, rv)| rv < after);
         r.odom[i..]
@@ -127,21 +137,11 @@ pub fn analyse(r: &Recorded) -> (Vec<Stage>, Matched) {
             .find(|&&(s, _)| s >= stamp)
             .map(|&(_, rv)| rv)
     };
-    let (mut wh_bus, mut wh_pose, mut wh_e2e) = (Vec::new(), Vec::new(), Vec::new());
-    for &(raw, stamp, recv) in &r.wheel {
-        let w = wire.get(&(DeviceKind::Wheel as u8, raw)).copied();
-        if let Some(w) = w {
-            m.wheel_with_truth += 1;
-            wh_bus.push(d(w, recv));
-        }
-        if let Some(p) = first_pose(recv, stamp) {
-            m.wheel_with_pose += 1;
-            wh_pose.push(d(recv, p));
-            if let Some(w) = w {
-                wh_e2e.push(d(w, p));
-            }
-        }
-    }
+    let (wh_bus, wh_pose, wh_e2e) = chain(&r.wheel, DeviceKind::Wheel, &first_pose);
+    m.imu_with_truth = imu_bus.len();
+    m.imu_with_pose = imu_pose.len();
+    m.wheel_with_truth = wh_bus.len();
+    m.wheel_with_pose = wh_pose.len();
     let vp_of: HashMap<u64, u64> = r.visual.iter().map(|&(s, rv)| (s, rv)).collect();
     let (mut cam_bus, mut cam_vp, mut vp_fix, mut cam_fix, mut cam_e2e) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
@@ -207,14 +207,27 @@ pub fn analyse(r: &Recorded) -> (Vec<Stage>, Matched) {
     (stages, m)
 }
 
-/// Collects `(key, receive time)` of every `T` for `duration` s on its own thread.
-fn collect<T: Message, K: Send + 'static>(
+/// What every subscriber thread of a run shares: the namespace, how long, the stop flag,
+/// and the barrier they all start at.
+#[derive(Clone)]
+struct Run {
     ns: String,
     duration: f64,
     stop: Arc<AtomicBool>,
     ready: Arc<Barrier>,
+}
+
+/// Collects `(key, receive time)` of every `T` for `duration` s on its own thread.
+fn collect<T: Message, K: Send + 'static>(
+    run: &Run,
     key: fn(&T) -> K,
 ) -> std::thread::JoinHandle<Result<Vec<(K, u64)>>> {
+    let Run {
+        ns,
+        duration,
+        stop,
+        ready,
+    } = run.clone();
     std::thread::spawn(move || {
         let opened = (|| -> Result<_> {
             let name = format!("viwo-latency-{}-{}", std::process::id(), T::TOPIC.name);
@@ -259,19 +272,18 @@ pub fn run(ns: &str, args: &LatencyArgs, stop: Arc<AtomicBool>) -> Result<()> {
     }
     let ready = Arc::new(Barrier::new(6));
     let dur = args.duration;
-    let s = || (ns.to_string(), dur, stop.clone(), ready.clone());
-    let (a, b, c, e) = s();
-    let truth = collect::<SimTruth, _>(a, b, c, e, |t| (t.device, t.device_time_raw, t.t_wire_ns));
-    let (a, b, c, e) = s();
-    let imu = collect::<ImuSample, _>(a, b, c, e, |m| (m.device_time_raw, m.t_host_ns));
-    let (a, b, c, e) = s();
-    let wheel = collect::<WheelSample, _>(a, b, c, e, |m| (m.device_time_raw_us, m.t_host_ns));
-    let (a, b, c, e) = s();
-    let odom = collect::<Odometry, _>(a, b, c, e, |m| m.t_host_ns);
-    let (a, b, c, e) = s();
-    let camera = collect::<RgbdFrame, _>(a, b, c, e, |m| m.t_host_ns);
-    let (a, b, c, e) = s();
-    let visual = collect::<VisualPoseMsg, _>(a, b, c, e, |m| m.t_host_ns);
+    let run = Run {
+        ns: ns.to_string(),
+        duration: dur,
+        stop: stop.clone(),
+        ready,
+    };
+    let truth = collect::<SimTruth, _>(&run, |t| (t.device, t.device_time_raw, t.t_wire_ns));
+    let imu = collect::<ImuSample, _>(&run, |m| (m.device_time_raw, m.t_host_ns));
+    let wheel = collect::<WheelSample, _>(&run, |m| (m.device_time_raw_us, m.t_host_ns));
+    let odom = collect::<Odometry, _>(&run, |m| m.t_host_ns);
+    let camera = collect::<RgbdFrame, _>(&run, |m| m.t_host_ns);
+    let visual = collect::<VisualPoseMsg, _>(&run, |m| m.t_host_ns);
     let rec = Recorded {
         truth: join(truth, "sim/truth")?
             .into_iter()

@@ -179,7 +179,7 @@ pub struct DenseAligner {
 
 /// Kinect-class depth noise, m, at depth `z` m (Khoshelham and Elberink 2012: σ grows
 /// with z²).
-fn depth_sigma(z: f32) -> f32 {
+pub(crate) fn depth_sigma(z: f32) -> f32 {
     0.003 + 0.0025 * z * z
 }
 

@@ -20,6 +20,7 @@ use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, SMatrix, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::camera::Intrinsics;
+use crate::dense::depth_sigma;
 use crate::geometry::Floor;
 use viwo_core::config::ConfigProblem;
 
@@ -182,17 +183,6 @@ impl DepthRef {
     pub fn is_set(&self) -> bool {
         self.pose.is_some()
     }
-
-    /// Forgets the reference.
-    pub fn clear(&mut self) {
-        self.pose = None;
-        self.built = false;
-    }
-}
-
-/// Kinect-class depth noise, m, at depth `z` m (Khoshelham and Elberink 2012).
-fn depth_sigma(z: f64) -> f64 {
-    0.003 + 0.0025 * z * z
 }
 
 /// Depth samples treated as independent in the covariance: neighbouring samples on one
@@ -221,11 +211,6 @@ impl DepthAligner {
             max_z,
             cur: Vec::new(),
         }
-    }
-
-    /// The settings.
-    pub fn config(&self) -> &DepthAlignConfig {
-        &self.cfg
     }
 
     fn depth_m(&self, d: u16) -> Option<f64> {
@@ -388,7 +373,7 @@ impl DepthAligner {
                 if res.abs() > reject {
                     continue;
                 }
-                let sigma = depth_sigma(pr.z);
+                let sigma = f64::from(depth_sigma(pr.z as f32));
                 // Huber at 2σ.
                 let e = res.abs() / sigma;
                 let wgt = if e <= 2.0 { 1.0 } else { 2.0 / e } / (sigma * sigma);

@@ -130,9 +130,9 @@ impl Slam {
         }
         if tracked.is_none()
             && odom.is_some()
-            && let Some(d) = self.depth_align(view, &pred)
-            && gate.is_none_or(|g| g.holds(&d.pose))
             && let Some(floor) = self.floor
+            && let Some(d) = self.depth_align(view, &floor, &pred)
+            && gate.is_none_or(|g| g.holds(&d.pose))
         {
             // Too few corners (a bare wall), but the depth still sees surfaces: the pose
             // on the floor from them, what they do not fix left to the filter's pose
@@ -512,11 +512,12 @@ impl Slam {
         }
     }
 
-    /// Depth alignment of the current frame on the floor from `pred`, if it is on and
-    /// has not placed too many frames in a row.
+    /// Depth alignment of the current frame on `floor` from `pred`, if it is on and has
+    /// not placed too many frames in a row.
     pub(super) fn depth_align(
         &mut self,
         view: &RgbdView<'_>,
+        floor: &Floor,
         pred: &Isometry3<f64>,
     ) -> Option<DepthAlignResult> {
         if !self.cfg.depth_align.enabled
@@ -526,9 +527,8 @@ impl Slam {
         {
             return None;
         }
-        let floor = self.floor?;
         self.depth
-            .align(&mut self.depth_ref, view.depth, &floor, pred)
+            .align(&mut self.depth_ref, view.depth, floor, pred)
     }
 
     /// Holds tracking and the graph to `floor` from now on.
