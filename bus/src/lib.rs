@@ -279,6 +279,30 @@ mod tests {
     }
 
     #[test]
+    fn wait_any_wakes_on_each_of_its_topics_and_times_out_without_one() {
+        let ns = unique_ns("wait-any");
+        let bus = Bus::open("bus-wait-any", &ns).unwrap();
+        let imu = bus.subscriber::<ImuSample>().unwrap();
+        let wheel = bus.subscriber::<WheelSample>().unwrap();
+        let pub_imu = bus.publisher::<ImuSample>().unwrap();
+        let pub_wheel = bus.publisher::<WheelSample>().unwrap();
+        let subs: [&dyn Wakeup; 2] = [&imu, &wheel];
+        // Nothing published: the timeout.
+        assert!(!wait_any(&subs, Duration::from_millis(20)).unwrap());
+        // The second topic alone wakes it, and its notification is consumed.
+        pub_wheel.publish(&WheelSample::default()).unwrap();
+        assert!(wait_any(&subs, Duration::from_secs(2)).unwrap());
+        assert!(wheel.recv().unwrap().is_some());
+        assert!(imu.recv().unwrap().is_none());
+        assert!(!wait_any(&subs, Duration::from_millis(20)).unwrap());
+        // And the first.
+        pub_imu.publish(&ImuSample::default()).unwrap();
+        assert!(wait_any(&subs, Duration::from_secs(2)).unwrap());
+        assert!(imu.recv().unwrap().is_some());
+        assert!(!wait_any(&subs, Duration::from_millis(20)).unwrap());
+    }
+
+    #[test]
     fn services_are_listed_with_topic_and_type() {
         let ns = unique_ns("list");
         let bus = Bus::open("bus-list", &ns).unwrap();

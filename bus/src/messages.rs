@@ -1103,10 +1103,12 @@ pub struct Odometry {
     /// Twist covariance, row-major 6×6.
     pub twist_covariance: [f64; 36],
     /// Bit 0: wheels slipping; bit 1: anchored to the visual map; bit 2: initialized;
-    /// bit 3: refusing the visual poses.
+    /// bit 3: refusing the visual poses; bit 4: extrapolated past the newest IMU sample.
     pub flags: u32,
-    /// Explicit padding.
-    pub reserved: u32,
+    /// How far the pose is extrapolated past the newest IMU sample in it, ns (0 for the
+    /// filter's state at an IMU sample; see [`Odometry::EXTRAPOLATED`]): its stamp minus
+    /// that sample's.
+    pub extrapolated_ns: u32,
 }
 
 impl Odometry {
@@ -1119,6 +1121,10 @@ impl Odometry {
     /// Flag: the filter has gated the last few visual poses in a row (the SLAM re-sets
     /// map→odom from its next tracked pose).
     pub const REFUSING_VISUAL: u32 = 8;
+    /// Flag: the pose is the filter's output extrapolated past its newest IMU sample
+    /// (published on an encoder sample or a visual pose, `[fusion] publish_extrapolated`;
+    /// by `extrapolated_ns`), not its state at an IMU sample.
+    pub const EXTRAPOLATED: u32 = 16;
 }
 
 impl Default for Odometry {
@@ -1133,7 +1139,7 @@ impl Default for Odometry {
             pose_covariance: [0.0; 36],
             twist_covariance: [0.0; 36],
             flags: 0,
-            reserved: 0,
+            extrapolated_ns: 0,
         }
     }
 }
@@ -1142,7 +1148,7 @@ impl Serialize for Odometry {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         use serde::ser::SerializeStruct;
         let diag = |c: &[f64; 36]| -> [f64; 6] { std::array::from_fn(|i| c[i * 7]) };
-        let mut st = s.serialize_struct("Odometry", 9)?;
+        let mut st = s.serialize_struct("Odometry", 10)?;
         st.serialize_field("seq", &self.seq)?;
         st.serialize_field("t_host_ns", &self.t_host_ns)?;
         st.serialize_field("position_m", &self.position_m)?;
@@ -1152,6 +1158,7 @@ impl Serialize for Odometry {
         st.serialize_field("pose_variance_diag", &diag(&self.pose_covariance))?;
         st.serialize_field("twist_variance_diag", &diag(&self.twist_covariance))?;
         st.serialize_field("flags", &self.flags)?;
+        st.serialize_field("extrapolated_ns", &self.extrapolated_ns)?;
         st.end()
     }
 }

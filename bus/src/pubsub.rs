@@ -309,6 +309,73 @@ impl<T: Message> Subscriber<T> {
     }
 }
 
+/// Something a thread can sleep on until a publisher notifies: a [`Subscriber`] of any
+/// topic. See [`wait_any`].
+pub trait Wakeup {
+    /// The listener's file descriptor (readable while notifications are pending).
+    fn wakeup_fd(&self) -> i32;
+    /// Consumes the pending notifications without blocking.
+    fn clear(&self) -> Result<(), BusError>;
+}
+
+impl<T: Message> Wakeup for Subscriber<T> {
+    fn wakeup_fd(&self) -> i32 {
+        // SAFETY: the descriptor is only read here, to hand it to poll(2); the listener
+        // owns it and outlives the call (it is borrowed for the whole wait).
+        unsafe { self.listener.file_descriptor().native_handle() }
+    }
+
+    fn clear(&self) -> Result<(), BusError> {
+        self.clear_notifications()
+    }
+}
+
+/// Sleeps until any of `subs` is notified or `timeout` passes (one poll(2) on their
+/// listeners), consumes the pending notifications of every one of them and returns
+/// whether any was notified. A thread fed by several topics (the filter: IMU, encoders,
+/// visual poses) then wakes on each, not only on its fastest one. Drain every
+/// subscriber after waking: one notification may stand for several samples, and a
+/// sample may come without its notification being seen here (it was consumed by the
+/// clear of an earlier wake-up).
+pub fn wait_any(subs: &[&dyn Wakeup], timeout: Duration) -> Result<bool, BusError> {
+    const MAX: usize = 8;
+    let mut fds = [libc::pollfd {
+        fd: -1,
+        events: 0,
+        revents: 0,
+    }; MAX];
+    let n = subs.len();
+    if n > MAX {
+        return Err(BusError::Receive {
+            service: "wait_any".into(),
+            reason: format!("{n} subscribers, at most {MAX} can be waited on at once"),
+        });
+    }
+    for (p, s) in fds.iter_mut().zip(subs) {
+        p.fd = s.wakeup_fd();
+        p.events = libc::POLLIN;
+    }
+    let ms = i32::try_from(timeout.as_millis()).unwrap_or(i32::MAX);
+    // SAFETY: `fds` holds `n` initialized pollfd entries that live for the call.
+    let r = unsafe { libc::poll(fds.as_mut_ptr(), n as libc::nfds_t, ms) };
+    if r < 0 {
+        let e = std::io::Error::last_os_error();
+        if e.kind() != std::io::ErrorKind::Interrupted {
+            return Err(BusError::Receive {
+                service: "wait_any".into(),
+                reason: format!("poll: {e}"),
+            });
+        }
+        return Ok(false);
+    }
+    for (p, s) in fds.iter().zip(subs) {
+        if p.revents != 0 {
+            s.clear()?;
+        }
+    }
+    Ok(r > 0)
+}
+
 impl<T: Message> FileDescriptorBased for Subscriber<T> {
     fn file_descriptor(&self) -> &FileDescriptor {
         self.listener.file_descriptor()

@@ -52,8 +52,9 @@ pub struct Recorded {
     pub imu: Vec<(u32, u64, u64)>,
     /// `(device_time_raw_us, stamp, received)`.
     pub wheel: Vec<(u32, u64, u64)>,
-    /// `(stamp, received)` of the fused poses, in arrival order.
-    pub odom: Vec<(u64, u64)>,
+    /// `(stamp, received, newest IMU sample in it)` of the fused poses, in arrival order
+    /// (the last is the stamp less `Odometry::extrapolated_ns`).
+    pub odom: Vec<(u64, u64, u64)>,
     /// `(stamp, received)` of the camera frames.
     pub camera: Vec<(u64, u64)>,
     /// `(stamp, received)` of the visual poses.
@@ -75,6 +76,9 @@ pub struct Matched {
     pub imu: usize,
     pub imu_with_truth: usize,
     pub imu_with_pose: usize,
+    /// IMU samples whose own pose was not published as it was (a pose extrapolated on an
+    /// encoder sample was newer): matched to the first pose that holds them.
+    pub imu_superseded: usize,
     pub wheel: usize,
     pub wheel_with_truth: usize,
     pub wheel_with_pose: usize,
@@ -92,8 +96,10 @@ pub fn analyse(r: &Recorded) -> (Vec<Stage>, Matched) {
         .map(|&(d, raw, w)| ((d, raw), w))
         .collect();
     let mut pose_of: HashMap<u64, u64> = HashMap::with_capacity(r.odom.len());
-    for &(stamp, recv) in &r.odom {
-        pose_of.entry(stamp).or_insert(recv);
+    for &(stamp, recv, imu) in &r.odom {
+        if imu == stamp {
+            pose_of.entry(stamp).or_insert(recv);
+        }
     }
     let d = |a: u64, b: u64| b as i64 - a as i64;
     let mut m = Matched {
@@ -123,19 +129,39 @@ pub fn analyse(r: &Recorded) -> (Vec<Stage>, Matched) {
         }
         (bus, to_pose, e2e)
     };
-    // An IMU sample's own pose, by stamp.
-    let (imu_bus, imu_pose, imu_e2e) = chain(&r.imu, DeviceKind::Imu, &|_, stamp| {
-        pose_of.get(&stamp).copied()
-    });
-    // An encoder sample's: the first pose received at or after it whose stamp is not
-    // older.
-    let first_pose = |after: u64, stamp: u64| -> Option<u64> {
-        let i = r.odom.partition_point(|&(_, rv)| rv < after);
+    // The first pose received at or after `after` for which `holds` is true.
+    let first_pose = |after: u64, holds: &dyn Fn(&(u64, u64, u64)) -> bool| -> Option<u64> {
+        let i = r.odom.partition_point(|&(_, rv, _)| rv < after);
         r.odom[i..]
             .iter()
             .take(400)
-            .find(|&&(s, _)| s >= stamp)
-            .map(|&(_, rv)| rv)
+            .find(|p| holds(p))
+            .map(|&(_, rv, _)| rv)
+    };
+    // An IMU sample's own pose, by stamp; for one not published as it was (an
+    // extrapolated pose was newer), the first pose after it whose newest IMU sample is
+    // not older.
+    let superseded = std::cell::Cell::new(0);
+    let (imu_bus, imu_pose, imu_e2e) = chain(&r.imu, DeviceKind::Imu, &|recv, stamp| {
+        pose_of.get(&stamp).copied().or_else(|| {
+            let p = first_pose(recv, &|&(_, _, imu)| imu >= stamp);
+            superseded.set(superseded.get() + usize::from(p.is_some()));
+            p
+        })
+    });
+    m.imu_superseded = superseded.get();
+    // An encoder sample's: the pose extrapolated to its stamp (matched by stamp, as an
+    // IMU sample's: this process's subscriber threads may take the sample after the
+    // pose), else the first pose received at or after it whose stamp is not older.
+    let mut at_stamp: HashMap<u64, u64> = HashMap::with_capacity(r.odom.len());
+    for &(stamp, recv, _) in &r.odom {
+        at_stamp.entry(stamp).or_insert(recv);
+    }
+    let first_pose = |after: u64, stamp: u64| {
+        at_stamp
+            .get(&stamp)
+            .copied()
+            .or_else(|| first_pose(after, &|&(s, _, _)| s >= stamp))
     };
     let (wh_bus, wh_pose, wh_e2e) = chain(&r.wheel, DeviceKind::Wheel, &first_pose);
     m.imu_with_truth = imu_bus.len();
@@ -150,8 +176,8 @@ pub fn analyse(r: &Recorded) -> (Vec<Stage>, Matched) {
         if let Some(&v) = vp_of.get(&stamp) {
             m.frames_with_visual_pose += 1;
             cam_vp.push(d(recv, v));
-            let i = r.odom.partition_point(|&(_, rv)| rv <= v);
-            if let Some(&(_, p)) = r.odom.get(i) {
+            let i = r.odom.partition_point(|&(_, rv, _)| rv <= v);
+            if let Some(&(_, p, _)) = r.odom.get(i) {
                 vp_fix.push(d(v, p));
                 cam_fix.push(d(recv, p));
                 cam_e2e.push(d(stamp, p));
@@ -281,7 +307,12 @@ pub fn run(ns: &str, args: &LatencyArgs, stop: Arc<AtomicBool>) -> Result<()> {
     let truth = collect::<SimTruth, _>(&run, |t| (t.device, t.device_time_raw, t.t_wire_ns));
     let imu = collect::<ImuSample, _>(&run, |m| (m.device_time_raw, m.t_host_ns));
     let wheel = collect::<WheelSample, _>(&run, |m| (m.device_time_raw_us, m.t_host_ns));
-    let odom = collect::<Odometry, _>(&run, |m| m.t_host_ns);
+    let odom = collect::<Odometry, _>(&run, |m| {
+        (
+            m.t_host_ns,
+            m.t_host_ns.saturating_sub(u64::from(m.extrapolated_ns)),
+        )
+    });
     let camera = collect::<RgbdFrame, _>(&run, |m| m.t_host_ns);
     let visual = collect::<VisualPoseMsg, _>(&run, |m| m.t_host_ns);
     let rec = Recorded {
@@ -297,7 +328,10 @@ pub fn run(ns: &str, args: &LatencyArgs, stop: Arc<AtomicBool>) -> Result<()> {
             .into_iter()
             .map(|((raw, s), t)| (raw, s, t))
             .collect(),
-        odom: join(odom, "odom_combined")?,
+        odom: join(odom, "odom_combined")?
+            .into_iter()
+            .map(|((s, imu), t)| (s, t, imu))
+            .collect(),
         camera: join(camera, "camera")?,
         visual: join(visual, "visual_pose")?,
     };
@@ -320,6 +354,7 @@ pub fn run(ns: &str, args: &LatencyArgs, stop: Arc<AtomicBool>) -> Result<()> {
             "interrupted": interrupted,
             "matched": {
                 "imu": m.imu, "imu_with_truth": m.imu_with_truth, "imu_with_pose": m.imu_with_pose,
+                "imu_superseded": m.imu_superseded,
                 "wheel": m.wheel, "wheel_with_truth": m.wheel_with_truth,
                 "wheel_with_pose": m.wheel_with_pose, "poses": m.poses,
                 "frames": m.frames, "frames_with_visual_pose": m.frames_with_visual_pose,
@@ -330,11 +365,13 @@ pub fn run(ns: &str, args: &LatencyArgs, stop: Arc<AtomicBool>) -> Result<()> {
     } else {
         writeln!(
             out,
-            "{dur:.0} s: {} IMU samples ({} with truth, {} with their pose), {} wheel samples \
-             ({} with truth), {} poses, {} camera frames ({} with a visual pose)",
+            "{dur:.0} s: {} IMU samples ({} with truth, {} with their pose, {} of them in the \
+             next one), {} wheel samples ({} with truth), {} poses, {} camera frames ({} with \
+             a visual pose)",
             m.imu,
             m.imu_with_truth,
             m.imu_with_pose,
+            m.imu_superseded,
             m.wheel,
             m.wheel_with_truth,
             m.poses,
@@ -383,11 +420,27 @@ mod tests {
                 (imu, 7, 0),
                 (wh, 9, 2_000),
             ],
-            imu: vec![(5, 100, 1_300), (6, 105, 6_200), (7, 110, 9_000)],
-            wheel: vec![(9, 103, 2_500)],
+            imu: vec![
+                (5, 100, 1_300),
+                (6, 105, 6_200),
+                (7, 110, 9_000),
+                (8, 115, 10_000),
+                (9, 120, 12_000),
+            ],
+            wheel: vec![(9, 103, 2_500), (10, 117, 10_500)],
             // the wheel sample stamped 103 is in the first pose received after it with a
-            // stamp ≥ 103 (105's)
-            odom: vec![(100, 1_700), (105, 6_900), (110, 9_100)],
+            // stamp ≥ 103 (105's); the one stamped 117 has its extrapolated pose (from
+            // the IMU sample 110), which is newer than the IMU sample 115: that one's
+            // pose is published as the extrapolation to 118 (from 115), not the one at
+            // 117 received after it
+            odom: vec![
+                (100, 1_700, 100),
+                (105, 6_900, 105),
+                (110, 9_100, 110),
+                (117, 10_600, 110),
+                (118, 11_000, 115),
+                (120, 12_300, 120),
+            ],
             camera: vec![(50, 3_000), (60, 8_000)],
             visual: vec![(50, 5_000)],
         };
@@ -396,11 +449,14 @@ mod tests {
         assert_eq!(get("imu: wire → sample received"), [300, 200]);
         assert_eq!(
             get("imu: sample → its fused pose received"),
-            [400, 700, 100]
+            [400, 700, 100, 1_000, 300]
         );
         assert_eq!(get("imu: wire → fused pose received"), [700, 900]);
         assert_eq!(get("wheel: wire → sample received"), [500]);
-        assert_eq!(get("wheel: sample → next fused pose received"), [4_400]);
+        assert_eq!(
+            get("wheel: sample → next fused pose received"),
+            [4_400, 100]
+        );
         assert_eq!(get("wheel: wire → fused pose received"), [4_900]);
         assert_eq!(get("camera: image stamp → frame received"), [2_950, 7_940]);
         assert_eq!(get("camera: frame → visual pose received"), [2_000]);
@@ -414,7 +470,8 @@ mod tests {
             [6_850]
         );
         assert_eq!(m.imu_with_truth, 2);
-        assert_eq!(m.imu_with_pose, 3);
+        assert_eq!(m.imu_with_pose, 5);
+        assert_eq!(m.imu_superseded, 1);
         assert_eq!(m.frames_with_visual_pose, 1);
     }
 }

@@ -60,6 +60,12 @@ pub struct FusionSection {
     /// Take `extrinsics.base_imu`/`base_cam` from the TF table (`base_link → imu_link`,
     /// `base_link → camera_color_optical_frame`) instead of `[fusion.filter.extrinsics]`.
     pub use_tf_extrinsics: bool,
+    /// Publish `odom_combined` (and odom→base_link) also when an encoder sample or a
+    /// visual pose changes the estimate between two IMU samples: the filter's output
+    /// extrapolated past the newest IMU sample, to the encoder's stamp (default true).
+    /// Without, poses come at IMU samples only, and a consumer waits up to an IMU period
+    /// for the wheels' or the camera's word.
+    pub publish_extrapolated: bool,
     /// The filter (`fusion/fusion.default.toml` documents every key).
     pub filter: viwo_fusion::FusionConfig,
 }
@@ -69,6 +75,7 @@ impl Default for FusionSection {
         FusionSection {
             enabled: true,
             use_tf_extrinsics: true,
+            publish_extrapolated: true,
             filter: viwo_fusion::FusionConfig::default(),
         }
     }

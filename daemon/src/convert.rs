@@ -68,6 +68,9 @@ pub fn odometry_msg(o: &viwo_fusion::Output, seq: u64) -> Odometry {
     if o.refusing_visual {
         flags |= Odometry::REFUSING_VISUAL;
     }
+    if o.extrapolated_ns > 0 {
+        flags |= Odometry::EXTRAPOLATED;
+    }
     Odometry {
         seq,
         t_host_ns: o.t_ns.max(0) as u64,
@@ -78,7 +81,7 @@ pub fn odometry_msg(o: &viwo_fusion::Output, seq: u64) -> Odometry {
         pose_covariance: flat(&o.pose_covariance),
         twist_covariance: flat(&o.twist_covariance),
         flags,
-        reserved: 0,
+        extrapolated_ns: u32::try_from(o.extrapolated_ns.max(0)).unwrap_or(u32::MAX),
     }
 }
 

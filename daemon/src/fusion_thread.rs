@@ -1,6 +1,22 @@
 //! The fusion thread: feeds IMU, wheel and visual samples from the bus into the VIWO
-//! filter and publishes `odom_combined` at IMU rate, the odom→base_link transform (and
-//! map→odom, identity until SLAM corrects it) and the filter's health.
+//! filter and publishes `odom_combined` at IMU rate and on each encoder sample, the
+//! odom→base_link transform (and map→odom, identity until SLAM corrects it) and the
+//! filter's health.
+//!
+//! The thread sleeps on all three topics. An IMU sample gives the filter's output at its
+//! time. An encoder sample or a visual pose changes the estimate between two IMU
+//! samples; the filter's own output moves on only with the next IMU sample, so the
+//! thread publishes the output extrapolated past the newest IMU sample at once
+//! ([`Fusion::extrapolated`]: the state propagated on the last IMU reading, with what
+//! waits for the next one applied), to the encoder's stamp, instead of leaving a
+//! consumer to wait up to an IMU period (`[fusion] publish_extrapolated`).
+//!
+//! `odom_combined` stamps only increase. An IMU output not newer than a pose already
+//! published (an encoder sample stamped after it came first: the sensors' delays
+//! differ) goes into the filter and is published as the extrapolation 1 ns past the
+//! newest pose, so no stamp repeats (TF consumers drop repeated stamps) and no
+//! information waits. `Odometry::extrapolated_ns` says how far each pose is past its
+//! newest IMU sample.
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -45,6 +61,16 @@ pub struct FusionThread {
     last_imu_ns: u64,
     published_map_odom: bool,
     input_errors: u64,
+    publish_extrapolated: bool,
+    /// Stamp of the newest `odom_combined` published.
+    last_published_ns: i64,
+    /// IMU outputs not published as they were: an extrapolated pose was newer.
+    superseded: u64,
+    /// How far back an IMU output may be stamped behind the newest pose published and
+    /// still be taken for one that came after an extrapolation (the filter extrapolates
+    /// at most this far); further back, the stream's clock jumped, and the newest pose
+    /// is forgotten.
+    max_future_ns: i64,
 }
 
 impl std::fmt::Debug for FusionThread {
@@ -60,6 +86,7 @@ impl FusionThread {
     pub fn new(
         bus: &Bus,
         cfg: &FusionConfig,
+        publish_extrapolated: bool,
         clock: Arc<dyn Clock>,
     ) -> Result<Self, FusionThreadError> {
         let filter = Fusion::new(cfg).map_err(|e| FusionThreadError::Config(e.to_string()))?;
@@ -79,6 +106,10 @@ impl FusionThread {
             last_imu_ns: 0,
             published_map_odom: false,
             input_errors: 0,
+            publish_extrapolated,
+            last_published_ns: i64::MIN,
+            superseded: 0,
+            max_future_ns: (cfg.max_future_s * 1e9) as i64,
         })
     }
 
@@ -95,7 +126,27 @@ impl FusionThread {
         }
     }
 
+    /// Publishes an IMU output; false if it was not newer than the newest pose published
+    /// (then the caller publishes the extrapolation).
+    fn publish_imu_output(&mut self, o: &viwo_fusion::Output) -> Result<bool, BusError> {
+        let behind = self.last_published_ns.saturating_sub(o.t_ns);
+        if (0..=self.max_future_ns).contains(&behind) {
+            self.superseded += 1;
+            if self.superseded.is_power_of_two() {
+                tracing::debug!(
+                    count = self.superseded,
+                    behind_ns = behind,
+                    "IMU output not newer than an extrapolated pose: published as the extrapolation"
+                );
+            }
+            return Ok(false);
+        }
+        self.publish_output(o)?;
+        Ok(true)
+    }
+
     fn publish_output(&mut self, o: &viwo_fusion::Output) -> Result<(), BusError> {
+        self.last_published_ns = o.t_ns;
         self.seq += 1;
         let t_ns = o.t_ns.max(0) as u64;
         self.odom.publish(&odometry_msg(o, self.seq))?;
@@ -178,23 +229,36 @@ impl Component for FusionThread {
     }
 
     fn process(&mut self) -> Result<Progress, FusionThreadError> {
-        self.imu.wait(Duration::from_millis(50))?;
+        viwo_bus::wait_any(
+            &[&self.imu, &self.wheel, &self.visual],
+            Duration::from_millis(50),
+        )?;
         let mut worked = false;
+        // What the newest pose published lacks: an encoder sample or a visual pose taken
+        // (the IMU outputs of this pass then carry them, if any is published), an IMU
+        // output that was not published.
+        let mut newest_wheel = None;
+        let mut visual_taken = false;
+        let mut imu_published = false;
+        let mut imu_held = false;
         // Wheels and visual poses first: they are usually older than the IMU samples
         // that arrive with them, and the filter applies late ones at their own time.
         for _ in 0..MAX_PER_PASS {
             let Some(w) = self.wheel.recv()? else { break };
             worked = true;
             self.last_wheel_ns = self.clock.now_ns();
-            if let Err(e) = self.filter.push_wheel(&wheel_input(&w)) {
-                self.input_error("wheel", &e);
+            let input = wheel_input(&w);
+            match self.filter.push_wheel(&input) {
+                Ok(()) => newest_wheel = Some(input.t_ns),
+                Err(e) => self.input_error("wheel", &e),
             }
         }
         for _ in 0..MAX_PER_PASS {
             let Some(v) = self.visual.recv()? else { break };
             worked = true;
-            if let Err(e) = self.filter.push_visual(&visual_input(&v)) {
-                self.input_error("visual", &e);
+            match self.filter.push_visual(&visual_input(&v)) {
+                Ok(()) => visual_taken = true,
+                Err(e) => self.input_error("visual", &e),
             }
         }
         for _ in 0..MAX_PER_PASS {
@@ -202,9 +266,24 @@ impl Component for FusionThread {
             worked = true;
             self.last_imu_ns = self.clock.now_ns();
             match self.filter.push_imu(&imu_input(&s)) {
-                Ok(Some(o)) => self.publish_output(&o)?,
+                Ok(Some(o)) => {
+                    let published = self.publish_imu_output(&o)?;
+                    imu_published |= published;
+                    imu_held = !published;
+                }
                 Ok(None) => {}
                 Err(e) => self.input_error("imu", &e),
+            }
+        }
+        let last = self.last_published_ns;
+        let behind = imu_held
+            || newest_wheel.is_some_and(|t| t > last)
+            || ((newest_wheel.is_some() || visual_taken) && !imu_published);
+        if self.publish_extrapolated && behind {
+            // To the encoder's stamp, or just past the newest pose.
+            let t = newest_wheel.unwrap_or(i64::MIN).max(last.saturating_add(1));
+            if let Some(o) = self.filter.extrapolated(t) {
+                self.publish_output(&o)?;
             }
         }
         let now = self.clock.now_ns();

@@ -372,8 +372,9 @@ fn spawn_wheel(cfg: &Config, port: String, spawner: &Spawner) -> Result<Running,
 
 fn spawn_fusion(cfg: &Config, mode: Mode, spawner: &Spawner) -> Result<Running, StartError> {
     let filter = cfg.fusion_filter(mode)?;
+    let on_wheel = cfg.fusion.publish_extrapolated;
     spawner.spawn_component("fusion", Some("fusion"), move |cx| {
-        crate::fusion_thread::FusionThread::new(cx.bus, &filter, cx.clock.clone())
+        crate::fusion_thread::FusionThread::new(cx.bus, &filter, on_wheel, cx.clock.clone())
             .map_err(|e| e.to_string())
     })
 }

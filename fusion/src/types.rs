@@ -376,6 +376,9 @@ pub struct Output {
     /// Absolute visual mode: the last `visual.refusing_after_rejections` visual poses
     /// were all gated (the SLAM's map→odom disagrees with the odometry).
     pub refusing_visual: bool,
+    /// How far this is extrapolated past the newest IMU sample in it, ns
+    /// ([`crate::Fusion::extrapolated`]); 0 for the filter's state at an IMU sample.
+    pub extrapolated_ns: i64,
 }
 
 impl Output {

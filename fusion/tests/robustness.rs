@@ -380,3 +380,67 @@ proptest! {
         }
     }
 }
+
+/// A pose on an encoder sample, before the next IMU sample: `Fusion::extrapolated` at the
+/// wheel's stamp holds the wheel's update, leaves the filter as it was, and is the output
+/// the filter gives when the next IMU sample comes at that stamp with the same reading.
+#[test]
+fn an_encoder_sample_gets_a_pose_before_the_next_imu_sample() {
+    let d = data(3);
+    let mut cfg = FusionConfig::default();
+    // A planar record at the IMU's time would be the only difference; see below.
+    cfg.planar.enabled = false;
+    let mut f = Fusion::new(&cfg).unwrap();
+    // Everything up to 6 s, in stamp order; then the first encoder sample after it.
+    let t_cut = d.imu[0].t_ns + 6_000_000_000;
+    let w_next = d.wheel.iter().position(|w| w.t_ns > t_cut).unwrap();
+    let t_w = d.wheel[w_next].t_ns;
+    let cut = Data {
+        imu: d.imu.iter().filter(|s| s.t_ns < t_w).copied().collect(),
+        wheel: d.wheel[..w_next].to_vec(),
+        visual: d
+            .visual
+            .iter()
+            .filter(|v| v.t_ns + 50_000_000 < t_w)
+            .copied()
+            .collect(),
+    };
+    feed(&mut f, &cut, |_| {});
+    let last_imu = *cut.imu.last().unwrap();
+    assert!(last_imu.t_ns < t_w);
+    let before = f.output().copied().unwrap();
+    assert!(
+        f.extrapolated(last_imu.t_ns).is_none(),
+        "not after the newest IMU sample"
+    );
+    let no_wheel = f.extrapolated(t_w).unwrap();
+
+    f.push_wheel(&d.wheel[w_next]).unwrap();
+    let e = f.extrapolated(t_w).unwrap();
+    assert_eq!(e.t_ns, t_w);
+    assert_finite(&e);
+    // The wheel's update is in it (the robot drives at 6 s).
+    let dv = (e.linear_velocity_m_s - no_wheel.linear_velocity_m_s).norm();
+    assert!(dv > 1e-6, "the encoder sample changed nothing: {dv}");
+    // Beyond max_future_s: none.
+    assert!(f.extrapolated(t_w + 600_000_000).is_none());
+
+    // The next IMU sample at the wheel's stamp, with the reading held: the same pose.
+    let o = f
+        .push_imu(&ImuInput {
+            t_ns: t_w,
+            ..last_imu
+        })
+        .unwrap()
+        .unwrap();
+    assert_eq!(o.t_ns, t_w);
+    let dp = (o.position_m - e.position_m).norm();
+    let dq = o.orientation.angle_to(&e.orientation);
+    let dvel = (o.linear_velocity_m_s - e.linear_velocity_m_s).norm();
+    let dcov = (o.pose_covariance - e.pose_covariance).norm();
+    assert!(
+        dp < 1e-9 && dq < 1e-9 && dvel < 1e-9 && dcov < 1e-12,
+        "extrapolated {e:?}\nfilter {o:?}"
+    );
+    assert!((o.position_m - before.position_m).norm() > 0.0);
+}

@@ -4,26 +4,31 @@ use super::*;
 
 impl Fusion {
     pub(super) fn make_output(&self) -> Output {
-        let x = &self.cur.x;
+        self.output_of(&self.cur)
+    }
+
+    /// The output for the state `core`.
+    fn output_of(&self, core: &Core) -> Output {
+        let x = &core.x;
         let g = &self.par.geom;
         let r = *x.q.to_rotation_matrix().matrix();
         let r_wb = r * g.r_bi.transpose();
         let mut p_b = x.p + r * g.p_ib;
         let (v_b, w_b) = if self.par.mode.wheel_input() {
-            let (v, w) = self.cur.aux.kin_input;
+            let (v, w) = core.aux.kin_input;
             (Vector3::new(v, 0.0, 0.0), Vector3::new(0.0, 0.0, w))
         } else if self.par.mode.uses_imu() {
-            models::base_twist(x, g, &self.cur.aux.gyro)
+            models::base_twist(x, g, &core.aux.gyro)
         } else {
             (r_wb.transpose() * x.v, Vector3::zeros())
         };
         let mut q_wb = UnitQuaternion::from_matrix(&r_wb);
         if self.par.cfg.planar.enabled {
-            p_b.z = self.cur.aux.planar_z0;
+            p_b.z = core.aux.planar_z0;
             q_wb = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_of(&r_wb));
         }
         // Pose covariance: δp_B = δp − R[p_IB]× δθ, world rotation error = R δθ.
-        let p = &self.cur.p;
+        let p = &core.p;
         let mut j = SMatrix::<f64, 6, 6>::zeros();
         j.fixed_view_mut::<3, 3>(0, 0)
             .copy_from(&Matrix3::identity());
@@ -49,7 +54,7 @@ impl Fusion {
             twist_cov[(k, k)] += gs * gs;
         }
         Output {
-            t_ns: self.cur.t_ns,
+            t_ns: core.t_ns,
             position_m: p_b,
             orientation: q_wb,
             linear_velocity_m_s: v_b,
@@ -57,13 +62,48 @@ impl Fusion {
             velocity_world_m_s: r_wb * v_b,
             pose_covariance: pose_cov,
             twist_covariance: twist_cov,
-            slipping: self.cur.aux.slip.active,
-            anchored: self.cur.aux.anchored,
+            slipping: core.aux.slip.active,
+            anchored: core.aux.anchored,
             refusing_visual: {
                 let n = self.par.cfg.visual.refusing_after_rejections;
-                n > 0 && self.cur.aux.pose_rejections_in_row >= n
+                n > 0 && core.aux.pose_rejections_in_row >= n
             },
+            extrapolated_ns: 0,
         }
+    }
+
+    /// The output extrapolated to `t_ns`, after the newest IMU sample: the state
+    /// propagated on that sample's reading, held, with the measurements that wait for the
+    /// next IMU sample (stamped up to `t_ns`: the wheels' interval midpoints, a visual
+    /// pose) applied on the way, as they will be when it comes. The filter itself is
+    /// unchanged: the next IMU sample runs it from its own state as always.
+    ///
+    /// The fusion thread publishes it on an encoder sample, so that a consumer has the
+    /// wheels' word without waiting for the next IMU sample (up to one IMU period).
+    /// `None` before the filter runs, for `t_ns` not after the newest IMU sample or
+    /// beyond `max_future_s`, and for a state that would not be finite.
+    pub fn extrapolated(&self, t_ns: i64) -> Option<Output> {
+        if self.phase != Phase::Running {
+            return None;
+        }
+        let last = *self.imu.back()?;
+        if t_ns <= self.cur.t_ns || t_ns > last.t_ns + self.par.max_future_ns {
+            return None;
+        }
+        let mut core = self.cur.clone();
+        let from = self.meas.partition_point(|m| m.t_eff <= last.t_ns);
+        for m in self.meas.range(from..) {
+            if m.t_eff > t_ns {
+                break;
+            }
+            propagate(&self.par, &self.layout, &mut core, &last, None, m.t_eff);
+            let _ = apply(&self.par, &self.layout, &mut core, &last, None, m);
+        }
+        propagate(&self.par, &self.layout, &mut core, &last, None, t_ns);
+        (core.x.is_finite() && eskf::covariance_ok(&core.p, &self.layout)).then(|| Output {
+            extrapolated_ns: t_ns - last.t_ns,
+            ..self.output_of(&core)
+        })
     }
 
     /// Counts, calibration, biases, slip: the health report. Counts include the
