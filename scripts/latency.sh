@@ -13,6 +13,7 @@
 # which renders the simulated camera's frames; on a robot that thread reads the D435).
 # Needs root for SCHED_FIFO and mlockall.
 # Prints a table per run and a summary table (markdown) at the end.
+# Cells name [realtime] as nort, rt, or rtq (rt with cpu_dma_latency_us = 0).
 # Usage: scripts/latency.sh [DURATION_S]   (LOAD=busy|compile, CELLS="slam,rt,idle ...")
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -39,6 +40,8 @@ snap() {
 }
 printf '[realtime]\nenabled = true\n' >"$tmp/rt.toml"
 printf '[realtime]\nenabled = false\n' >"$tmp/nort.toml"
+# rtq: [realtime] with the CPU wake-up latency held at 0 µs (cpu_dma_latency_us)
+printf '[realtime]\nenabled = true\ncpu_dma_latency_us = 0\n' >"$tmp/rtq.toml"
 
 load_start() {
     case "$load_kind" in
@@ -85,7 +88,7 @@ for cell in $cells; do
     # the filter initializes on a standstill, the SLAM makes its first keyframes
     sleep 8
     measure=(target/release/viwo --namespace "$ns" latency --duration "$dur" --json)
-    [ "$rt" = rt ] && measure=(chrt -f 60 "${measure[@]}")
+    [ "$rt" != nort ] && measure=(chrt -f 60 "${measure[@]}")
     echo "==> SLAM $slam, $rt, $load ($load_kind): ${dur} s"
     t0=$(snap "$daemon"); log0=$(du -sk "$tmp/log-$i" | cut -f1)
     "${measure[@]}" >"$tmp/run-$i.json"
@@ -112,7 +115,7 @@ def ms(name):
     return f"{s['p50_us']/1e3:.1f} / {s['p99_us']/1e3:.1f} / {s['max_us']/1e3:.1f}" if s["n"] else "–"
 m = r["matched"]
 load = sys.argv[4] if sys.argv[4] == "idle" else f"loaded ({sys.argv[5]})"
-print(f"| {'on' if sys.argv[2] == 'slam' else 'off'} | {'on' if sys.argv[3] == 'rt' else 'off'} | {load} | "
+print(f"| {'on' if sys.argv[2] == 'slam' else 'off'} | {dict(rt='on', rtq='on, cpu_dma_latency 0').get(sys.argv[3], 'off')} | {load} | "
       f"{us('imu: wire → fused pose received')} | {us('wheel: wire → fused pose received')} | "
       f"{ms('camera: frame → corrected pose received')} | "
       f"{ms('camera: image stamp → corrected pose received')} | {m['frames_with_visual_pose']} / {m['frames']} | "

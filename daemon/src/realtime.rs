@@ -1,5 +1,5 @@
 //! `[realtime]`: SCHED_FIFO priorities for the IMU reader and the fusion thread, locked
-//! memory, CPU affinity.
+//! memory, CPU affinity, and optionally a CPU wake-up latency bound (PM QoS).
 //!
 //! Everything here is best effort: a robot laptop without `CAP_SYS_NICE` or `RLIMIT_RTPRIO`
 //! (or `LimitMEMLOCK`) still localizes, only with more scheduling jitter, so a setting
@@ -37,6 +37,13 @@ pub struct RealtimeConfig {
     pub fusion_cpus: Vec<usize>,
     /// CPUs the camera reader may run on (empty: any); keep it away from the IMU.
     pub camera_cpus: Vec<usize>,
+    /// Hold `/dev/cpu_dma_latency` at this many µs while viwod runs (the kernel's PM QoS
+    /// request, as `cyclictest` makes): idle CPUs then stay in states they wake from
+    /// within it; 0 keeps them polling. An idle CPU's wake-up is what a sample that
+    /// arrives on a quiet machine waits for first (measured in BENCHMARKS.md). It costs
+    /// power: a laptop's CPUs no longer sleep deeply. Unset (the default): the kernel's
+    /// own choice. Needs root (the device is root's).
+    pub cpu_dma_latency_us: Option<u32>,
 }
 
 impl Default for RealtimeConfig {
@@ -51,8 +58,18 @@ impl Default for RealtimeConfig {
             wheel_cpus: Vec::new(),
             fusion_cpus: Vec::new(),
             camera_cpus: Vec::new(),
+            cpu_dma_latency_us: None,
         }
     }
+}
+
+/// Holds a PM QoS CPU latency request; the kernel drops it when this is dropped (the file
+/// closed), so keep it for as long as the bound should hold.
+#[derive(Debug)]
+pub struct CpuLatencyRequest {
+    _file: std::fs::File,
+    /// The bound requested, µs.
+    pub us: u32,
 }
 
 /// What one call managed to apply (for the log and the tests).
@@ -152,6 +169,41 @@ impl RealtimeConfig {
         a
     }
 
+    /// The CPU wake-up latency request (`cpu_dma_latency_us`) when enabled and set: `Ok`
+    /// with the request to hold, `Err` with the warning (logged) when the device cannot
+    /// be written; `Ok(None)` when not asked for.
+    pub fn request_cpu_latency(&self) -> Result<Option<CpuLatencyRequest>, String> {
+        const DEV: &str = "/dev/cpu_dma_latency";
+        let Some(us) = self.cpu_dma_latency_us.filter(|_| self.enabled) else {
+            return Ok(None);
+        };
+        let value = i32::try_from(us).unwrap_or(i32::MAX);
+        let open = || -> std::io::Result<std::fs::File> {
+            use std::io::Write;
+            let mut f = std::fs::OpenOptions::new().write(true).open(DEV)?;
+            // The device takes the bound as a binary s32.
+            f.write_all(&value.to_ne_bytes())?;
+            Ok(f)
+        };
+        match open() {
+            Ok(f) => {
+                tracing::info!(
+                    us,
+                    "realtime: CPU wake-up latency held at ≤ {us} µs ({DEV})"
+                );
+                Ok(Some(CpuLatencyRequest { _file: f, us }))
+            }
+            Err(e) => {
+                let w = format!(
+                    "realtime: cpu_dma_latency_us = {us} not applied: cannot write {DEV} ({e}); \
+                     idle CPUs sleep as the kernel chooses"
+                );
+                tracing::warn!("{w}");
+                Err(w)
+            }
+        }
+    }
+
     /// `mlockall` for the whole process when enabled; a warning when not permitted.
     pub fn lock_memory(&self) -> Option<String> {
         if !self.enabled || !self.mlockall {
@@ -235,6 +287,44 @@ pub fn current_cpus() -> Vec<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_cpu_latency_bound_is_held_while_its_request_lives_or_warns() {
+        // Not asked for, or not enabled: nothing.
+        assert!(matches!(
+            RealtimeConfig::default().request_cpu_latency(),
+            Ok(None)
+        ));
+        let off = RealtimeConfig {
+            cpu_dma_latency_us: Some(0),
+            ..RealtimeConfig::default()
+        };
+        assert!(matches!(off.request_cpu_latency(), Ok(None)));
+        let cfg = RealtimeConfig {
+            enabled: true,
+            ..off
+        };
+        let read = || -> Option<i32> {
+            use std::io::Read;
+            let mut b = [0u8; 4];
+            std::fs::File::open("/dev/cpu_dma_latency")
+                .and_then(|mut f| f.read_exact(&mut b))
+                .ok()
+                .map(|()| i32::from_ne_bytes(b))
+        };
+        match cfg.request_cpu_latency() {
+            Ok(Some(r)) => {
+                assert_eq!(r.us, 0);
+                // the kernel's bound is the smallest request: ours
+                assert_eq!(read(), Some(0));
+            }
+            Ok(None) => panic!("enabled and set, but nothing requested"),
+            Err(w) => assert!(
+                w.contains("cpu_dma_latency_us = 0") && w.contains("/dev/cpu_dma_latency"),
+                "{w}"
+            ),
+        }
+    }
 
     #[test]
     fn disabled_changes_nothing() {

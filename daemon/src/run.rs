@@ -73,6 +73,8 @@ pub fn run(
     };
     // Before any thread starts, so that every thread's memory is locked too.
     cfg.realtime.lock_memory();
+    // Held until viwod returns (a warning, logged, when not permitted).
+    let _cpu_latency = cfg.realtime.request_cpu_latency().ok().flatten();
     let rt = cfg.realtime.clone();
     let spawner = Spawner::new(
         &cfg.bus.namespace,
