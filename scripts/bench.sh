@@ -16,7 +16,8 @@
 #              sim render, slam frontend   – (per-call cost)
 #   scripts/latency.sh              – (end-to-end latency of viwod --sim per stage)
 #
-# Usage: scripts/bench.sh [--no-write]
+# Usage: scripts/bench.sh [--no-write] [--table target/bench/<time>]
+#   --table DIR: no benchmark runs; the table again from a previous run's outputs in DIR
 #   LAT_S=60   seconds per latency cell (default 30)      LAPS=3   laps (default 1)
 #   CRIT="--warm-up-time 1 --measurement-time 3"          criterion settings
 #   ONLY="decode zero_copy ..."                            a subset (names as in the table)
@@ -26,13 +27,21 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 write=1
-[ "${1:-}" = "--no-write" ] && write=0
+table_only=""
+while [ $# -gt 0 ]; do
+    case "$1" in
+        --no-write) write=0 ;;
+        --table) table_only=${2:?--table needs the directory of a previous run}; shift ;;
+        *) echo "bench.sh: unknown argument $1" >&2; exit 2 ;;
+    esac
+    shift
+done
 lat_s=${LAT_S:-30}
 laps=${LAPS:-1}
 crit=${CRIT:---warm-up-time 1 --measurement-time 3}
 only=${ONLY:-}
 stamp=$(date -u +%Y%m%dT%H%M%SZ)
-out="target/bench/$stamp"
+out=${table_only:-"target/bench/$stamp"}
 mkdir -p "$out"
 py=${VIWO_PYTHON:-target/pyenv/bin/python}
 [ -x "$py" ] || py=python3
@@ -46,8 +55,8 @@ wanted() { [ -z "$only" ] || [[ " $only " == *" $1 "* ]]; }
 load() { cut -d' ' -f1-3 /proc/loadavg; }
 
 echo "bench.sh: outputs in $out"
-cargo build --release --locked -q -p viwo -p viwod
-{
+[ -n "$table_only" ] || cargo build --release --locked -q -p viwo -p viwod
+[ -n "$table_only" ] || {
     echo "commit=$(git rev-parse --short HEAD)$(git diff --quiet HEAD -- . ':!BENCHMARKS.md' || echo '+dirty')"
     echo "cpu=$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//') × $(nproc)"
     echo "kernel=$(uname -r)"
@@ -61,6 +70,7 @@ run() {
     local name=$1
     shift
     wanted "$name" || return 0
+    [ -z "$table_only" ] || return 0
     echo "==> $name: $*"
     local t0 t1 rc=0
     t0=$(date +%s.%N)
@@ -127,20 +137,22 @@ crit_bench() {
     # shellcheck disable=SC2086
     cargo bench --locked -q -p "$1" --bench "$2" -- $crit
 }
-touch "$out/.criterion-start"
+[ -n "$table_only" ] || touch "$out/.criterion-start"
 run timesync_tf crit_bench viwo-core timesync_tf
 run hi226_decode crit_bench firmware-protocol hi226_decode
 run filter crit_bench viwo-fusion filter
 run render crit_bench viwo-sim render
 run frontend crit_bench viwo-slam frontend
-find target/criterion -path '*/new/estimates.json' -newer "$out/.criterion-start" 2>/dev/null |
+[ -n "$table_only" ] || find target/criterion -path '*/new/estimates.json' -newer "$out/.criterion-start" 2>/dev/null |
     sort >"$out/criterion-files" || true
 
 # --- end to end -------------------------------------------------------------------------
 run latency scripts/latency.sh "$lat_s"
 
-echo "load_after=$(load)" >>"$out/machine"
-echo "ended=$(date -u '+%Y-%m-%d %H:%M UTC')" >>"$out/machine"
+if [ -z "$table_only" ]; then
+    echo "load_after=$(load)" >>"$out/machine"
+    echo "ended=$(date -u '+%Y-%m-%d %H:%M UTC')" >>"$out/machine"
+fi
 
 # --- the table ----------------------------------------------------------------------------
 "$py" - "$out" "$lat_s" "$laps" "$crit" >"$out/BENCH.md" <<'EOF'
@@ -189,7 +201,7 @@ row("tum_vs_open3d", "VO on real TUM RGB-D (Kinect) frames, APE and ms/frame", "
 row("recorder", "field log writer: MB/s and CPU share at nominal rates", "–", None, "cargo bench -p viwo-record --bench recorder")
 row("laps", f"closed loop SLAM ⇄ filter, {laps} lap(s) of the default room", "–", None, f"cargo bench -p viwo-slam --bench laps -- --laps {laps}")
 crit_rows = []
-files = open(f"{out}/criterion-files").read().split() if os.path.exists(f"{out}/criterion-files") else []
+files = open(f"{out}/criterion-files").read().splitlines() if os.path.exists(f"{out}/criterion-files") else []
 for p in files:
     est = json.load(open(p))
     mean = est["mean"]["point_estimate"]
