@@ -95,8 +95,12 @@ pub fn analyse(r: &Recorded) -> (Vec<Stage>, Matched) {
         .filter(|t| t.2 > 0)
         .map(|&(d, raw, w)| ((d, raw), w))
         .collect();
+    // The first pose received with each stamp: `at_stamp` of all, `pose_of` of those at
+    // an IMU sample (not extrapolated past it).
     let mut pose_of: HashMap<u64, u64> = HashMap::with_capacity(r.odom.len());
+    let mut at_stamp: HashMap<u64, u64> = HashMap::with_capacity(r.odom.len());
     for &(stamp, recv, imu) in &r.odom {
+        at_stamp.entry(stamp).or_insert(recv);
         if imu == stamp {
             pose_of.entry(stamp).or_insert(recv);
         }
@@ -153,17 +157,13 @@ pub fn analyse(r: &Recorded) -> (Vec<Stage>, Matched) {
     // An encoder sample's: the pose extrapolated to its stamp (matched by stamp, as an
     // IMU sample's: this process's subscriber threads may take the sample after the
     // pose), else the first pose received at or after it whose stamp is not older.
-    let mut at_stamp: HashMap<u64, u64> = HashMap::with_capacity(r.odom.len());
-    for &(stamp, recv, _) in &r.odom {
-        at_stamp.entry(stamp).or_insert(recv);
-    }
-    let first_pose = |after: u64, stamp: u64| {
+    let wheel_pose = |after: u64, stamp: u64| {
         at_stamp
             .get(&stamp)
             .copied()
             .or_else(|| first_pose(after, &|&(s, _, _)| s >= stamp))
     };
-    let (wh_bus, wh_pose, wh_e2e) = chain(&r.wheel, DeviceKind::Wheel, &first_pose);
+    let (wh_bus, wh_pose, wh_e2e) = chain(&r.wheel, DeviceKind::Wheel, &wheel_pose);
     m.imu_with_truth = imu_bus.len();
     m.imu_with_pose = imu_pose.len();
     m.wheel_with_truth = wh_bus.len();
